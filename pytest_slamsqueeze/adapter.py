@@ -1,0 +1,94 @@
+"""The SLAM system adapter: the one interface a system implements to be squeezed.
+
+An adapter lives on both sides of the process boundary. ``missing`` and
+``prepare`` run in the pytest process (unconstrained: training a vocabulary or
+writing a settings file must not eat the run's CPU cap); ``start``, ``track``,
+``failure`` and ``finish`` run in the runner process, inside the caps. What
+``prepare`` returns goes into the run spec, so it must be JSON.
+"""
+
+from __future__ import annotations
+
+import importlib
+from dataclasses import dataclass
+from importlib.metadata import entry_points
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+
+from .datasets.base import Calibration, FrameRef, Sequence
+
+BUILTIN = {
+    "orbslam3": "pytest_slamsqueeze.systems.orbslam3.adapter:OrbSlam3",
+}
+ENTRY_POINT_GROUP = "slamsqueeze.systems"
+
+
+@dataclass
+class TrackOutput:
+    """What one frame produced. ``xyz``/``quat_wxyz`` is the world pose of the camera/body."""
+
+    pose_valid: bool
+    state: str = ""
+    xyz: tuple[float, float, float] | None = None
+    quat_wxyz: tuple[float, float, float, float] | None = None
+
+
+class SystemAdapter:
+    name: ClassVar[str] = ""
+    sensors: ClassVar[tuple[str, ...]] = ()
+    #: alignment for ATE/SPE by sensor: Sim(3) for monocular, SE(3) otherwise
+    uses_gpu: ClassVar[bool] = False
+
+    # -- pytest process ----------------------------------------------------
+    @classmethod
+    def missing(cls) -> str | None:
+        """None when the system can run on this host, else what is missing."""
+        return None
+
+    def prepare(self, sequence: Sequence, frames: list[FrameRef], sensor: str, cache_dir: Path) -> dict[str, Any]:
+        """Make what the runner needs (settings, model files); return JSON options."""
+        return {}
+
+    # -- runner process ----------------------------------------------------
+    def start(self, options: dict[str, Any], sensor: str, calibration: Calibration) -> None:
+        raise NotImplementedError
+
+    def track(self, frame: FrameRef, images: dict[str, np.ndarray], imu: np.ndarray) -> TrackOutput:
+        raise NotImplementedError
+
+    def failure(self) -> str | None:
+        """A system-specific tracking failure seen so far (e.g. lost for good, map reset)."""
+        return None
+
+    def finish(self, trajectory_path: Path) -> None:
+        """Stop the system and save the trajectory it keeps (TUM format) at ``trajectory_path``."""
+        raise NotImplementedError
+
+    def info(self) -> dict[str, Any]:
+        """Facts recorded with the run (model files, versions)."""
+        return {}
+
+
+def alignment_for(sensor: str) -> str:
+    return "sim3" if sensor.startswith("mono") and not sensor.endswith("inertial") else "se3"
+
+
+def known_systems() -> dict[str, str]:
+    systems = dict(BUILTIN)
+    for ep in entry_points(group=ENTRY_POINT_GROUP):
+        systems[ep.name] = ep.value
+    return systems
+
+
+def load_adapter(ref: str) -> type[SystemAdapter]:
+    """``ref`` is a registered name or ``module:Class``."""
+    target = known_systems().get(ref, ref)
+    if ":" not in target:
+        raise ValueError(f"unknown SLAM system {ref!r}; known: {', '.join(sorted(known_systems()))} (or module:Class)")
+    module, _, attr = target.partition(":")
+    cls = getattr(importlib.import_module(module), attr)
+    if not (isinstance(cls, type) and issubclass(cls, SystemAdapter)):
+        raise TypeError(f"{target} is not a SystemAdapter subclass")
+    return cls

@@ -1,0 +1,42 @@
+"""``slamsqueeze``: the command-line face of the library.
+
+Each subcommand lives beside the concept it exposes and is imported only when
+called, so ``slamsqueeze eval`` does not pay for matplotlib or OpenCV.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+
+COMMANDS = {
+    "deadline-sim": ("pytest_slamsqueeze.deadline:sim_main", "simulate the deadline iterator on stdin"),
+    "synth": ("pytest_slamsqueeze.datasets.synthetic:synth_main", "render a synthetic ASL stereo+IMU sequence"),
+    "eval": ("pytest_slamsqueeze.metrics:eval_main", "ATE and SPE of a trajectory against ground truth"),
+    "report": ("pytest_slamsqueeze.report:report_main", "re-render tables and plots from a results folder"),
+    "cleanup": ("pytest_slamsqueeze.cgroups:cleanup_main", "remove stale cgroups and workloads of dead sessions"),
+    "run": ("pytest_slamsqueeze.runner:main", "run one run spec (the runner process)"),
+}
+
+
+def _usage() -> str:
+    lines = ["usage: slamsqueeze COMMAND [ARGS]", "", "commands:"]
+    lines += [f"  {name:<14} {help_}" for name, (_, help_) in COMMANDS.items()]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] in ("-h", "--help"):
+        print(_usage())
+        return 0 if argv else 2
+    name, rest = argv[0], argv[1:]
+    if name not in COMMANDS:
+        print(f"slamsqueeze: unknown command {name!r}\n\n{_usage()}", file=sys.stderr)
+        return 2
+    module, _, func = COMMANDS[name][0].partition(":")
+    return int(getattr(importlib.import_module(module), func)(rest) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

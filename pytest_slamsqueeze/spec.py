@@ -1,0 +1,96 @@
+"""The run spec: everything the runner process needs, as JSON.
+
+The pytest process and the runner meet here and at the files the runner
+writes into ``out_dir``; nothing else crosses, so a runner can live in a
+cgroup, a container or on another host without the orchestrator changing.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+POLICIES = ("drop_oldest", "drop_newest")
+
+
+@dataclass
+class DeadlineSpec:
+    """The deadline iterator's settings; ``enabled=False`` is the paper's "no deadline"."""
+
+    enabled: bool = True
+    rate_hz: float | None = None  # None: the dataset's nominal rate
+    capacity: int = 2
+    policy: str = "drop_oldest"
+    warmup: int = 0
+
+
+@dataclass
+class DatasetSpec:
+    kind: str  # euroc | tum | kitti | synthetic
+    path: str
+    first: int = 0
+    count: int | None = None
+    preload: bool = False  # read every selected frame into memory before the clock starts
+
+
+@dataclass
+class SystemSpec:
+    name: str
+    sensor: str
+    adapter: str = ""  # "module:Class"; filled from the registry when empty
+    options: dict[str, Any] = field(default_factory=dict)  # from the adapter's prepare()
+
+
+@dataclass
+class Phase:
+    """One stretch of a run with its caps and workloads.
+
+    A phase ends after ``duration_s`` seconds, at frame ``until_frame`` (an index
+    into the selection) or never (the last phase). ``caps`` keys: cpu (cores),
+    memory_mb, disk_read_mbps, disk_write_mbps, gpu_memory_mb, gpu_sm_pct.
+    """
+
+    name: str = "run"
+    caps: dict[str, float] = field(default_factory=dict)
+    workloads: list[dict[str, Any]] = field(default_factory=list)
+    duration_s: float | None = None
+    until_frame: int | None = None
+    on_exit: str = "stop"  # what happens to this phase's workloads if the next omits them: stop | pause
+
+
+@dataclass
+class RunSpec:
+    run_id: str
+    system: SystemSpec
+    dataset: DatasetSpec
+    deadline: DeadlineSpec
+    out_dir: str
+    phases: list[Phase] = field(default_factory=lambda: [Phase()])
+    timeout_s: float = 600.0
+    telemetry_interval_s: float = 0.1
+    env: dict[str, str] = field(default_factory=dict)
+    labels: dict[str, Any] = field(default_factory=dict)  # cell, repeat, column: for reports only
+
+    def to_json(self) -> str:
+        return json.dumps(asdict(self), indent=2, sort_keys=True)
+
+    def write(self, path: str | Path | None = None) -> Path:
+        path = Path(path) if path else Path(self.out_dir) / "spec.json"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(self.to_json())
+        return path
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "RunSpec":
+        d = dict(d)
+        d["system"] = SystemSpec(**d["system"])
+        d["dataset"] = DatasetSpec(**d["dataset"])
+        d["deadline"] = DeadlineSpec(**d["deadline"])
+        d["phases"] = [Phase(**p) for p in d.get("phases", [{}])]
+        return cls(**d)
+
+    @classmethod
+    def read(cls, path: str | Path) -> "RunSpec":
+        return cls.from_dict(json.loads(Path(path).read_text()))
