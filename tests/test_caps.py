@@ -1,0 +1,297 @@
+"""The caps measured for real: CPU use, OOM kills and disk read rates under cgroup caps.
+
+These are the acceptance figures of the "Resource Caps" issue: CPU use under
+0.5 cores within 5 % of 0.5 cores, a 200 MB cap that kills a 500 MB process
+(and says so from the OOM counters), a 10 MB/s read cap that holds uncached
+reads within 15 %. Each test prints what it measured (``-s`` shows it).
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Iterator
+
+import pytest
+
+from pytest_slamsqueeze import caps, cgroups as cg
+
+MIB = 1 << 20
+# n processes that spin until killed; processes, not threads, so the GIL cannot hide a core
+SPINNER = """
+import os, sys
+for _ in range(int(sys.argv[1]) - 1):
+    if os.fork() == 0:
+        break
+while True:
+    pass
+"""
+
+
+@pytest.fixture(scope="module")
+def backend() -> cg.Backend:
+    if os.geteuid() != 0:
+        pytest.skip("cap tests need root")
+    try:
+        return cg.detect()
+    except cg.CgroupUnavailable as e:
+        pytest.skip(f"no usable cgroups on this host: {e}")
+
+
+@pytest.fixture
+def session(backend: cg.Backend) -> Iterator[cg.Session]:
+    try:
+        s = cg.Session(backend, register_atexit=False)
+    except cg.CgroupUnavailable as e:
+        pytest.skip(str(e))
+    try:
+        yield s
+    finally:
+        s.close()
+
+
+def need(cap: caps.Cap, group: cg.Group) -> None:
+    try:
+        cap._require(group)
+    except caps.CapUnavailable as e:
+        pytest.skip(str(e))
+
+
+def cores_used(group: cg.Group, seconds: float) -> float:
+    u0, t0 = group.cpu_usage_ns(), time.monotonic()
+    time.sleep(seconds)
+    u1, t1 = group.cpu_usage_ns(), time.monotonic()
+    return (u1 - u0) / 1e9 / (t1 - t0)
+
+
+def test_block_device_of_a_path() -> None:
+    try:
+        major, minor = caps.block_device("/")
+    except caps.CapUnavailable as e:  # a container's overlay root
+        pytest.skip(str(e))
+    sysdir = f"/sys/dev/block/{major}:{minor}"
+    assert os.path.isdir(sysdir) and not os.path.exists(f"{sysdir}/partition")  # a whole disk
+    with pytest.raises(caps.CapUnavailable, match="/proc is on proc"):
+        caps.block_device("/proc")
+
+
+def test_binding() -> None:
+    n = caps.available_cores()
+    assert caps.binding(0.5) is (n > 0.5)
+    assert not caps.binding(n) and not caps.binding(n + 2)
+
+
+def measure(group: cg.Group, seconds: float, tries: int = 3) -> tuple[float, float]:
+    """Cores used and the share of periods throttled, retried while the cap does not bind.
+
+    A cap binds when the group hits its quota in (nearly) every period. On a
+    host busy with other work the group may not even get its quota, and then
+    the figure measures the neighbours, not the cap: ``require_binding`` skips.
+    """
+    for _ in range(tries):
+        t0 = group.throttling()
+        cores = cores_used(group, seconds)
+        t1 = group.throttling()
+        periods = t1.nr_periods - t0.nr_periods
+        share = (t1.nr_throttled - t0.nr_throttled) / periods if periods else 0.0
+        if share >= 0.9:
+            break
+    return cores, share
+
+
+def require_binding(cap: float, cores: float, share: float) -> None:
+    if share < 0.9:
+        pytest.skip(f"host too busy for a {cap}-core cap to bind: {cores:.3f} cores with only "
+                    f"{share:.0%} of periods throttled (load average {os.getloadavg()[0]:.2f})")
+
+
+@pytest.fixture
+def spinning(session: cg.Session) -> Iterator[cg.Group]:
+    """A group with a 0.5-core cap and two processes spinning in it."""
+    # Other work on the host (another session, a CI neighbour) must not starve the
+    # spinners below their cap: a larger weight for our own session dir wins the
+    # contention inside the slamsqueeze tree, the quota still caps.
+    for key, d in session.backend.unique(session.dirs).items():
+        name = "cpu.shares" if session.backend.version == 1 else "cpu.weight"
+        if key in ("cpu", cg.UNIFIED) and os.path.exists(os.path.join(d, name)):
+            cg.CgroupFS().write(os.path.join(d, name), "10240" if name == "cpu.shares" else "1000")
+    g = session.group("slam")
+    cpu = caps.CpuCap()
+    need(cpu, g)
+    cpu.apply(g, 0.5)
+    assert cpu.read_back(g) == 0.5
+    p = subprocess.Popen([sys.executable, "-c", SPINNER, "2"], preexec_fn=g.preexec())
+    try:
+        time.sleep(0.3)
+        yield g
+        assert p.poll() is None  # caps slow the process; they never stop it
+    finally:
+        g.kill_all()
+        p.wait()
+
+
+def test_cpu_cap_half_a_core(spinning: cg.Group) -> None:
+    g, cpu = spinning, caps.CpuCap()
+    t0 = g.throttling()
+    capped, share = measure(g, 3.0)
+    print(f"\nCPU under 0.5-core cap: {capped:.4f} cores over 3 s ({share:.0%} of periods throttled)")
+    require_binding(0.5, capped, share)
+    assert abs(capped - 0.5) <= 0.05 * 0.5, f"{capped:.3f} cores under a 0.5-core cap"
+    assert g.throttling().throttled_ns > t0.throttled_ns
+
+    cpu.remove(g)
+    assert cpu.read_back(g) is None
+    time.sleep(0.2)
+    t1 = g.throttling()
+    free = cores_used(g, 1.5)
+    print(f"CPU uncapped: {free:.4f} cores (2 spinners, {caps.available_cores()} cores; "
+          f"load average {os.getloadavg()[0]:.2f})")
+    # ~min(2, cores) on an idle host; a busy one gives less, but not the cap's 0.5
+    assert free > 1.3 * capped
+    assert g.throttling().nr_throttled == t1.nr_throttled
+
+
+def test_cpu_cap_changes_in_place(spinning: cg.Group) -> None:
+    if caps.available_cores() < 2:
+        pytest.skip("changing 0.5 to 1 core needs 2 cores to show")
+    half, share = measure(spinning, 1.5)
+    require_binding(0.5, half, share)
+    caps.CpuCap().change(spinning, 1.0)  # the same processes, a new quota
+    assert caps.CpuCap().read_back(spinning) == 1.0
+    time.sleep(0.2)
+    one, share = measure(spinning, 2.0)
+    print(f"\nCPU 0.5 core: {half:.4f}; after change() to 1.0 core: {one:.4f} ({share:.0%} throttled)")
+    assert one <= 1.05, f"{one:.3f} cores under a 1-core cap"
+    if share >= 0.9 or one > 1.6 * half:  # the change shows, even where neighbours keep it below 1
+        assert one > 1.6 * half
+    else:
+        require_binding(1.0, one, share)
+    if share >= 0.9:
+        assert abs(one - 1.0) <= 0.05, f"{one:.3f} cores after change() to a 1-core cap"
+
+
+ALLOC = "import sys; b = b'\\x01' * (int(sys.argv[1]) << 20); print('survived', len(b) >> 20, flush=True)"
+
+
+def test_memory_cap_kills_above_and_spares_below(session: cg.Session) -> None:
+    mem = caps.MemoryCap()
+    big = session.group("big")
+    need(mem, big)
+    mem.apply(big, 200)
+    assert mem.read_back(big) == 200.0
+    p = subprocess.run([sys.executable, "-c", ALLOC, "500"], preexec_fn=big.preexec(),
+                       capture_output=True, text=True, timeout=60)
+    counts = big.oom_counts()
+    print(f"\n500 MB under a 200 MB cap: exit {p.returncode}, oom_kill {counts.oom_kill}, "
+          f"limit hits {counts.limit_hits}, peak {(big.memory_peak() or 0) / MIB:.1f} MB")
+    assert p.returncode == -signal.SIGKILL and "survived" not in p.stdout
+    assert caps.oom_killed(big) and counts.oom_kill >= 1
+    assert (big.memory_peak() or 0) <= 200 * MIB
+
+    small = session.group("small")
+    mem.apply(small, 200)
+    p = subprocess.run([sys.executable, "-c", ALLOC, "100"], preexec_fn=small.preexec(),
+                       capture_output=True, text=True, timeout=60)
+    print(f"100 MB under a 200 MB cap: exit {p.returncode}, oom_kill {small.oom_counts().oom_kill}, "
+          f"peak {(small.memory_peak() or 0) / MIB:.1f} MB")
+    assert p.returncode == 0 and "survived 100" in p.stdout
+    assert not caps.oom_killed(small)
+    assert 100 * MIB <= (small.memory_peak() or 0) <= 200 * MIB
+
+
+def drop_from_page_cache(path: Path) -> None:
+    """Evict a file's pages so the next read goes to the disk (clean pages only: fsync first)."""
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+        os.posix_fadvise(fd, 0, 0, os.POSIX_FADV_DONTNEED)
+    finally:
+        os.close(fd)
+
+
+READER = """
+import sys, time
+t0 = time.monotonic(); n = 0
+with open(sys.argv[1], "rb") as f:
+    while chunk := f.read(1 << 20):
+        n += len(chunk)
+print(n, time.monotonic() - t0)
+"""
+
+
+def read_rate(group: cg.Group, path: Path) -> tuple[float, int]:
+    """MB/s the child saw reading the whole file with plain buffered reads; bytes from disk."""
+    drop_from_page_cache(path)
+    before = group.io_bytes().read
+    out = subprocess.run([sys.executable, "-c", READER, str(path)], preexec_fn=group.preexec(),
+                         capture_output=True, text=True, check=True, timeout=60).stdout.split()
+    n, seconds = int(out[0]), float(out[1])
+    assert n == path.stat().st_size
+    return n / MIB / seconds, group.io_bytes().read - before
+
+
+@pytest.fixture
+def data_file(tmp_path: Path) -> Path:
+    path = tmp_path / "frames.bin"
+    with open(path, "wb") as f:
+        for _ in range(40):
+            f.write(os.urandom(MIB))
+    return path
+
+
+def test_read_cap_holds_uncached_reads(session: cg.Session, data_file: Path) -> None:
+    disk = caps.DiskIOCap(str(data_file))
+    free = session.group("free")
+    need(disk, free)
+    try:
+        disk.device
+    except caps.CapUnavailable as e:
+        pytest.skip(str(e))
+    uncapped, from_disk = read_rate(free, data_file)
+    assert from_disk >= 0.9 * data_file.stat().st_size, "the file was still cached: the read did not hit the disk"
+
+    g = session.group("slam")
+    disk.apply(g, caps.IORate(read_mbps=10))
+    assert disk.read_back(g) == caps.IORate(10.0, None)
+    capped, from_disk = read_rate(g, data_file)
+    print(f"\nread rate on {disk.device}: uncapped {uncapped:.1f} MB/s, under 10 MB/s cap {capped:.2f} MB/s "
+          f"({from_disk / MIB:.1f} MB from disk)")
+    assert from_disk >= 0.9 * data_file.stat().st_size
+    assert abs(capped - 10) <= 0.15 * 10, f"{capped:.2f} MB/s under a 10 MB/s cap"
+    assert uncapped > 3 * capped
+    disk.remove(g)
+    assert disk.read_back(g) is None
+
+
+def test_write_cap_binds_direct_writes(session: cg.Session, tmp_path: Path) -> None:
+    """Direct I/O is throttled on both versions; buffered writes escape a v1 cap (see DiskIOCap)."""
+    path = tmp_path / "out.bin"
+    path.write_bytes(b"")
+    disk = caps.DiskIOCap(str(path))
+    g = session.group("writer")
+    need(disk, g)
+    disk.apply(g, caps.IORate(write_mbps=10))
+    writer = (
+        "import mmap, os, sys, time\n"
+        "buf = mmap.mmap(-1, 1 << 20); buf.write(os.urandom(1 << 20))\n"
+        "fd = os.open(sys.argv[1], os.O_WRONLY | os.O_DIRECT)\n"
+        "t0 = time.monotonic()\n"
+        "for _ in range(15): os.write(fd, buf)\n"
+        "os.fsync(fd); print(time.monotonic() - t0)\n"
+    )
+    try:
+        p = subprocess.run([sys.executable, "-c", writer, str(path)], preexec_fn=g.preexec(),
+                           capture_output=True, text=True, timeout=60)
+    finally:
+        path.unlink(missing_ok=True)
+    if p.returncode != 0 and "Invalid argument" in p.stderr:
+        pytest.skip(f"{tmp_path} does not support O_DIRECT")
+    assert p.returncode == 0, p.stderr
+    rate = 15 / float(p.stdout)
+    print(f"\nO_DIRECT write rate under a 10 MB/s write cap: {rate:.2f} MB/s")
+    assert abs(rate - 10) <= 0.15 * 10
+    assert disk.throttles_buffered_writes(g) is (g.version == 2)
