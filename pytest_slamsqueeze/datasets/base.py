@@ -84,7 +84,16 @@ class Sequence:
         raise NotImplementedError
 
     def groundtruth(self) -> Trajectory:
+        """Poses of the body frame, in which every ``CameraModel.T_BS`` is given."""
         raise NotImplementedError
+
+    def camera_groundtruth(self, camera: str | None = None) -> Trajectory:
+        """Ground truth of ``camera`` (default: the first one, the one a visual-only system reports)."""
+        cams = self.calibration().cameras
+        name = camera or next(iter(cams))
+        if name not in cams:
+            raise DatasetError(f"{self.root}: no camera {name!r} (have {', '.join(cams)})")
+        return transform_trajectory(self.groundtruth(), np.asarray(cams[name].T_BS))
 
     def imu(self) -> np.ndarray:
         """All IMU samples (N, 7): t [s], gx gy gz [rad/s], ax ay az [m/s^2]; (0, 7) if none."""
@@ -110,3 +119,113 @@ class Sequence:
             raise DatasetError(f"{self.root}: first frame {first} is outside 0..{len(self.frames) - 1}")
         stop = len(self.frames) if count is None else min(len(self.frames), first + count)
         return self.frames[first:stop]
+
+
+# -- helpers shared by the readers ------------------------------------------------
+# They live here, beside the contract, so every reader reports a bad file the
+# same way: path, line, and what was expected.
+
+
+def require(path: Path, what: str = "file") -> Path:
+    """``path`` if it exists, else a DatasetError that names it."""
+    ok = path.is_dir() if what == "folder" else path.is_file()
+    if not ok:
+        raise DatasetError(f"{what} not found: {path}")
+    return path
+
+
+def index_lines(path: Path):
+    """(line number, stripped text) of each non-empty, non-comment line of ``path``."""
+    require(path)
+    with open(path, encoding="utf-8", errors="replace") as fh:
+        for lineno, line in enumerate(fh, start=1):
+            text = line.strip()
+            if text and not text.startswith("#"):
+                yield lineno, text
+
+
+def read_opencv_yaml(path: Path) -> dict[str, Any]:
+    """An OpenCV/Kalibr YAML file (``%YAML:1.0`` header, ``!!opencv-matrix`` tags) as a dict.
+
+    PyYAML rejects OpenCV's header and tags, so both are stripped first; line
+    numbers stay the same, so a parse error still points at the right line.
+    """
+    import re
+
+    import yaml
+
+    require(path)
+    text = path.read_text(encoding="utf-8", errors="replace")
+    text = re.sub(r"^%YAML[: ]?\d\.\d.*$", "", text, count=1, flags=re.M)
+    text = re.sub(r"!!opencv-matrix", "", text)
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f"{path}:{mark.line + 1}" if mark is not None else str(path)
+        raise DatasetError(f"{where}: not valid YAML ({getattr(exc, 'problem', exc)})") from None
+    if not isinstance(data, dict):
+        raise DatasetError(f"{path}: expected a YAML mapping at the top level")
+    return data
+
+
+def yaml_matrix(path: Path, data: dict[str, Any], key: str, rows: int, cols: int) -> np.ndarray:
+    """A ``rows: cols: data:`` matrix (or a plain nested list) from a parsed YAML file."""
+    value = data.get(key)
+    if value is None:
+        raise DatasetError(f"{path}: missing {key}")
+    flat = value.get("data") if isinstance(value, dict) else value
+    try:
+        m = np.asarray(flat, dtype=np.float64).reshape(rows, cols)
+    except (TypeError, ValueError):
+        raise DatasetError(f"{path}: {key} must be a {rows}x{cols} matrix of numbers") from None
+    if not np.all(np.isfinite(m)):
+        raise DatasetError(f"{path}: {key} has non-finite entries")
+    return m
+
+
+def read_image(path: Path, flags: int) -> np.ndarray:
+    """``cv2.imread`` that raises a DatasetError naming the file instead of returning None."""
+    import cv2
+
+    img = cv2.imread(str(path), flags)
+    if img is None:
+        reason = "missing" if not Path(path).is_file() else "unreadable or corrupt"
+        raise DatasetError(f"image {path} is {reason}")
+    return img
+
+
+def transform_trajectory(traj: Trajectory, T_BS: np.ndarray) -> Trajectory:
+    """Poses of a sensor rigidly mounted at ``T_BS`` (body <- sensor) on a body moving along ``traj``.
+
+    ORB-SLAM3 without IMU reports the left camera, not the body, so its ATE
+    must be taken against the camera's ground truth: a 6 cm lever arm on a
+    rotating rig is otherwise centimetres of error no alignment removes.
+    """
+    from ..trajectory import quat_wxyz_to_rotation, rotation_to_quat_wxyz
+
+    if len(traj) == 0:
+        return Trajectory.empty()
+    T = np.asarray(T_BS, dtype=np.float64)
+    r_wb = quat_wxyz_to_rotation(traj.quat_wxyz)
+    xyz = traj.xyz + r_wb @ T[:3, 3]
+    return Trajectory(traj.stamps.copy(), xyz, rotation_to_quat_wxyz(r_wb @ T[:3, :3]))
+
+
+def yaml_where(path: Path, key: str) -> str:
+    """``path:line`` of the line that defines ``key`` (``path`` alone if not found).
+
+    PyYAML's safe_load forgets where a value came from; a bad value is still
+    reported at its line by finding the key again in the text.
+    """
+    import re
+
+    try:
+        lines = path.read_text(encoding="utf-8", errors="replace").splitlines()
+    except OSError:
+        return str(path)
+    pattern = re.compile(rf"^\s*{re.escape(key)}\s*:")
+    for n, line in enumerate(lines, start=1):
+        if pattern.match(line):
+            return f"{path}:{n}"
+    return str(path)
