@@ -97,12 +97,13 @@ def settings_values(calib: Calibration, sensor: str, n_features: int | None = No
     return values
 
 
-def write_settings(path: Path, calib: Calibration, sensor: str, overrides: dict[str, Any] | None = None) -> Path:
+def settings_text(calib: Calibration, sensor: str, overrides: dict[str, Any] | None = None) -> str:
     values = settings_values(calib, sensor)
     values.update(overrides or {})
-    lines = ["%YAML:1.0", ""]
-    for key, value in values.items():
-        lines.append(f"{key}: {value}")
+    return "\n".join(["%YAML:1.0", ""] + [f"{key}: {value}" for key, value in values.items()]) + "\n"
+
+
+def write_settings(path: Path, calib: Calibration, sensor: str, overrides: dict[str, Any] | None = None) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text("\n".join(lines) + "\n")
+    path.write_text(settings_text(calib, sensor, overrides))
     return path

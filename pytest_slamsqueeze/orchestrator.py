@@ -1,0 +1,400 @@
+"""The orchestrator: one run from spec to result, with nothing left behind.
+
+It lives in the pytest process. It makes the run's cgroup and applies the
+first phase's caps (read back: a cap that did not take invalidates the run),
+starts the workloads in groups of their own, starts the runner through a
+runtime, samples telemetry, applies phase transitions from the runner's
+progress or the clock, and at the end kills whatever is left, removes every
+group and turns the runner's files into a ``RunResult``. Every exit path,
+Ctrl-C included, goes through the same ``finally``.
+"""
+
+from __future__ import annotations
+
+import signal
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from . import metrics
+from .caps import CapNotApplied, CapSet, CapUnavailable, binding, compete_as_tasks, oom_kills
+from .cgroups import CgroupError, Group
+from .cgroups import Session as CgroupSession
+from .datasets.base import FrameRef, Sequence
+from .results import RunResult, read_events, write_droplog
+from .runtime import LocalRuntime, Runtime
+from .spec import Phase, RunSpec
+from .telemetry import GpuProbe, ProcessTree, Sampler
+from .trajectory import Trajectory, quat_wxyz_to_rotation, read_tum, rotation_to_quat_wxyz, write_tum
+from .workloads import Workload, WorkloadContext, WorkloadError, create
+
+
+@dataclass
+class RunContext:
+    """What the orchestrator needs besides the spec: the selection and how to score it."""
+
+    sequence: Sequence
+    frames: list[FrameRef]
+    align: str = "se3"
+    max_diff: float = 0.01
+    gpu_env: dict[str, str] = field(default_factory=dict)
+
+
+class Progress:
+    """Reads the runner's ``events.csv`` as it grows: clock start and the latest frame handed over."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self._offset = 0
+        self._partial = ""
+        self.ready: float | None = None
+        self.clock_start: float | None = None
+        self.last_delivered = -1
+        self.ended = False
+
+    def update(self) -> None:
+        try:
+            with open(self.path, encoding="utf-8") as fh:
+                fh.seek(self._offset)
+                chunk = fh.read()
+                self._offset = fh.tell()
+        except FileNotFoundError:
+            return
+        text = self._partial + chunk
+        lines = text.split("\n")
+        self._partial = lines.pop()
+        for line in lines:
+            parts = line.split(",")
+            if len(parts) < 5:
+                continue
+            event = parts[0]
+            if event == "ready":
+                self.ready = float(parts[4])
+            elif event == "deliver":
+                self.last_delivered = max(self.last_delivered, int(parts[1]))
+                if parts[3] and self.clock_start is None:
+                    self.clock_start = float(parts[3])
+            elif event == "end":
+                self.ended = True
+
+
+class Workloads:
+    """The run's workloads by name, each in its own cgroup, started/stopped/paused per phase."""
+
+    def __init__(self, cg: CgroupSession | None, run_id: str, ctx: WorkloadContext, sampler_add: Any) -> None:
+        self.cg = cg
+        self.run_id = run_id
+        self.ctx = ctx
+        self.active: dict[str, Workload] = {}
+        self.groups: dict[str, Group] = {}
+        self.paused: set[str] = set()
+        self._sampler_add = sampler_add
+        self.log: list[dict[str, Any]] = []
+
+    @staticmethod
+    def names(phase: Phase) -> dict[str, dict[str, Any]]:
+        counts: dict[str, int] = {}
+        out = {}
+        for w in phase.workloads:
+            counts[w["kind"]] = counts.get(w["kind"], 0) + 1
+            out[w.get("name") or f"{w['kind']}-{counts[w['kind']]}"] = w
+        return out
+
+    def apply(self, phase: Phase, previous: Phase | None) -> None:
+        wanted = self.names(phase)
+        for name in list(self.active):
+            if name in wanted and wanted[name] == self.active[name].spec:
+                if name in self.paused:
+                    self.groups[name].thaw()
+                    self.paused.discard(name)
+                    self.log.append({"t": time.monotonic(), "workload": name, "action": "resume"})
+                continue
+            if name not in wanted and previous is not None and previous.on_exit == "pause" and name in self.groups:
+                if name not in self.paused:
+                    self.groups[name].freeze()
+                    self.paused.add(name)
+                    self.log.append({"t": time.monotonic(), "workload": name, "action": "pause"})
+                continue
+            self._stop(name)
+        for name, spec in wanted.items():
+            if name not in self.active:
+                self._start(name, spec)
+
+    def _start(self, name: str, spec: dict[str, Any]) -> None:
+        if self.cg is None:
+            raise WorkloadError("workloads need cgroups (their own group, apart from the SLAM caps)")
+        group = self.cg.group(f"w-{self.run_id}-{name}")
+        self.groups[name] = group
+        compete_as_tasks(group, int(spec.get("workers", 1)))
+        workload = create(spec, name, self.ctx)
+        workload.start(group.preexec())
+        self.active[name] = workload
+        self._sampler_add(name, group)
+        self.log.append({"t": time.monotonic(), "workload": name, "action": "start"})
+
+    def _stop(self, name: str) -> None:
+        workload = self.active.pop(name, None)
+        group = self.groups.get(name)
+        if name in self.paused and group is not None:
+            group.thaw()  # a frozen process cannot act on SIGTERM
+            self.paused.discard(name)
+        if workload is not None:
+            workload.stop()
+            self.log.append({"t": time.monotonic(), "workload": name, "action": "stop"})
+        if group is not None:
+            group.kill_all()
+
+    def info(self) -> dict[str, Any]:
+        return {name: w.info() for name, w in self.active.items()}
+
+    def close(self) -> None:
+        for name in list(self.active):
+            try:
+                self._stop(name)
+            except Exception:  # keep stopping the others
+                pass
+        for name, group in self.groups.items():
+            try:
+                group.remove()
+            except CgroupError:
+                pass
+
+
+class Orchestrator:
+    def __init__(self, cgroups: CgroupSession | None, runtime: Runtime | None = None,
+                 poll_s: float = 0.005, cgroup_reason: str | None = None) -> None:
+        self.cg = cgroups
+        self.runtime = runtime or LocalRuntime()
+        self.poll_s = poll_s
+        self.cgroup_reason = cgroup_reason
+
+    def execute(self, spec: RunSpec, ctx: RunContext) -> RunResult:
+        out = Path(spec.out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        spec_path = spec.write()
+        result = RunResult(run_id=spec.run_id, system=spec.system.name, sensor=spec.system.sensor,
+                           dataset=f"{spec.dataset.kind}:{spec.dataset.path}", labels=dict(spec.labels),
+                           selected=len(ctx.frames))
+        result.caps = dict(spec.phases[0].caps)
+        result.cap_binding = {"cpu": binding(spec.phases[0].caps["cpu"])} if "cpu" in spec.phases[0].caps else {}
+        group: Group | None = None
+        capset: CapSet | None = None
+        workloads: Workloads | None = None
+        sampler: Sampler | None = None
+        handle = None
+        started = time.monotonic()
+        timed_out = False
+        oom = 0
+        transitions: list[dict[str, Any]] = []
+        try:
+            if self.cg is not None:
+                group = self.cg.group(f"r-{spec.run_id}")
+                capset = CapSet(group, disk_path=spec.dataset.path)
+            elif any(k in p.caps for p in spec.phases for k in ("cpu", "memory_mb", "disk_read_mbps", "disk_write_mbps")):
+                raise CapUnavailable(self.cgroup_reason or "cgroups are not available on this host")
+            if capset is not None:
+                capset.set(_cgroup_caps(spec.phases[0].caps))
+            sampler = Sampler({}, spec.telemetry_interval_s, out / "telemetry.csv",
+                              pids=lambda name: self._pids(name, group, workloads), gpu=GpuProbe())
+            wctx = WorkloadContext(out_dir=out, dataset_kind=spec.dataset.kind, dataset_path=spec.dataset.path,
+                                   first=spec.dataset.first, count=spec.dataset.count)
+            workloads = Workloads(self.cg, spec.run_id, wctx, sampler.add)
+            workloads.apply(spec.phases[0], None)
+            env = dict(spec.env)
+            env.update(ctx.gpu_env)
+            handle = self.runtime.start(spec_path, out, env, group.preexec() if group is not None else None)
+            sampler.add("slam", group if group is not None else ProcessTree(handle.pid))
+            sampler.start()
+            progress = Progress(out / "events.csv")
+            phase_index, phase_started = 0, None
+            transitions.append({"phase": spec.phases[0].name, "index": 0, "t": None, "frame": 0})
+            while handle.poll() is None:
+                now = time.monotonic()
+                if now - started > spec.timeout_s:
+                    timed_out = True
+                    break
+                progress.update()
+                if progress.ready is not None and phase_started is None:
+                    phase_started = progress.ready
+                    transitions[0]["t"] = progress.ready
+                if phase_started is not None and phase_index + 1 < len(spec.phases):
+                    frame = self._phase_over(spec, spec.phases[phase_index], phase_started, progress, now)
+                    if frame is not None:
+                        previous = spec.phases[phase_index]
+                        phase_index += 1
+                        phase = spec.phases[phase_index]
+                        if capset is not None:
+                            capset.set(_cgroup_caps(phase.caps))
+                        workloads.apply(phase, previous)
+                        phase_started = time.monotonic()
+                        transitions.append({"phase": phase.name, "index": phase_index, "t": phase_started,
+                                            "frame": frame, "caps": dict(phase.caps)})
+                time.sleep(self.poll_s)
+        except CapNotApplied as exc:
+            result.valid, result.invalid_reason = False, f"cap did not take: {exc}"
+        except (CapUnavailable, WorkloadError) as exc:
+            result.valid, result.invalid_reason = False, str(exc)
+        finally:
+            if handle is not None and handle.poll() is None:
+                result.exit_code = handle.terminate()
+            elif handle is not None:
+                result.exit_code = handle.poll()
+            if sampler is not None:
+                sampler.stop()
+                result.telemetry["sampler_overhead_s"] = sampler.overhead_s
+            if workloads is not None:
+                result.telemetry["workload_info"] = workloads.info()
+                result.telemetry["workload_log"] = workloads.log
+                workloads.close()
+            if group is not None:
+                try:
+                    oom = oom_kills(group)
+                except OSError:
+                    oom = 0
+                group.remove()
+            result.wall_s = time.monotonic() - started
+        self._collect(spec, ctx, result, sampler, transitions, timed_out, oom)
+        result.artifacts["summary"] = str(out / "summary.json")
+        result.write(out / "summary.json")
+        return result
+
+    @staticmethod
+    def _pids(name: str, group: Group | None, workloads: Workloads | None) -> set[int]:
+        if name == "slam":
+            return set(group.pids()) if group is not None else set()
+        if workloads is not None and name in workloads.groups:
+            return set(workloads.groups[name].pids())
+        return set()
+
+    @staticmethod
+    def _phase_over(spec: RunSpec, phase: Phase, started: float, progress: Progress, now: float) -> int | None:
+        """The frame index at which ``phase`` ended, or None while it goes on.
+
+        A frame boundary is reached when the runner hands over a frame at or past
+        it, or, with a deadline, when the camera clock passes that frame's arrival
+        (a stalled system does not stretch the squeeze).
+        """
+        if phase.duration_s is not None and now - started >= phase.duration_s:
+            return progress.last_delivered + 1
+        if phase.until_frame is not None:
+            if progress.last_delivered >= phase.until_frame:
+                return phase.until_frame
+            rate = spec.deadline.rate_hz
+            if spec.deadline.enabled and rate and progress.clock_start is not None:
+                arrival = progress.clock_start + (phase.until_frame - spec.deadline.warmup) / rate
+                if now >= arrival:
+                    return phase.until_frame
+        return None
+
+    def _collect(self, spec: RunSpec, ctx: RunContext, result: RunResult, sampler: Sampler | None,
+                 transitions: list[dict[str, Any]], timed_out: bool, oom: int) -> None:
+        out = Path(spec.out_dir)
+        ev = read_events(out / "events.csv")
+        stamps = [f.stamp for f in ctx.frames]
+        write_droplog(ev, stamps, out / "droplog.csv")
+        result.delivered = len(ev.delivered)
+        result.dropped = len(ev.dropped)
+        result.frame_loss_pct = metrics.frame_loss_pct(result.selected - result.delivered, result.selected)
+        status = _read_json(out / "status.json")
+        result.system_info = status.get("info") or {}
+        traj_path = out / "trajectory.txt"
+        est = read_tum(traj_path) if traj_path.is_file() else Trajectory.empty()
+        result.poses = len(est)
+        t0, t1 = stamps[0], stamps[-1]
+        try:
+            gt = ctx.sequence.groundtruth()
+        except Exception as exc:  # no ground truth: frame loss and K still count
+            gt = Trajectory.empty()
+            result.metric_note = f"no ground truth: {exc}"
+        if len(gt):
+            ev_metrics = metrics.evaluate(gt, est, align=ctx.align, max_diff=ctx.max_diff, interval=(t0, t1))
+            result.ate_m, result.spe_m, result.matched = ev_metrics.ate_m, ev_metrics.spe_m, ev_metrics.matched
+            result.metric_note = ev_metrics.reason
+            # beside the run, for plots and for checking the numbers with other tools
+            write_tum(out / "groundtruth.txt", gt.between(t0 - 1.0, t1 + 1.0))
+            if ev_metrics.transform is not None and len(est):
+                rot = ev_metrics.transform.rotation @ quat_wxyz_to_rotation(est.quat_wxyz)
+                aligned = Trajectory(est.stamps, ev_metrics.transform.apply(est.xyz), rotation_to_quat_wxyz(rot))
+                write_tum(out / "trajectory_aligned.txt", aligned)
+        end = ev.end or (max((d["t"] for d in ev.done.values()), default=None))
+        if sampler is not None and "slam" in sampler.series:
+            start = ev.clock_start or ev.ready
+            window = (start, end) if start is not None and end is not None and end > start else (0.0, float("inf"))
+            result.tracking_s = window[1] - window[0] if end is not None and start is not None else None
+            result.telemetry.update({name: s.summary(*window) for name, s in sampler.series.items()})
+        result.phases = _phase_stats(spec, transitions, ev, len(stamps))
+        result.artifacts = {p.stem if p.suffix != ".png" else p.name: str(p) for p in sorted(out.iterdir()) if p.is_file()}
+        _classify(result, status, timed_out, oom, spec)
+
+
+def _cgroup_caps(caps: dict[str, float]) -> dict[str, float]:
+    return {k: v for k, v in caps.items() if k in ("cpu", "memory_mb", "disk_read_mbps", "disk_write_mbps")}
+
+
+def _read_json(path: Path) -> dict[str, Any]:
+    import json
+
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return {}
+
+
+def _classify(result: RunResult, status: dict[str, Any], timed_out: bool, oom: int, spec: RunSpec) -> None:
+    """Failed on an execution error, on no poses, or on the system's own tracking-failure indicator."""
+    code = result.exit_code
+    mem = next((p.caps.get("memory_mb") for p in spec.phases if "memory_mb" in p.caps), None)
+    reason: str | None = None
+    if not result.valid:
+        reason = f"invalid run: {result.invalid_reason}"
+    elif timed_out:
+        reason = f"timeout after {spec.timeout_s:g} s"
+    elif oom > 0 or (code in (-signal.SIGKILL, 137) and mem is not None):
+        reason = f"out of memory (cap {mem:g} MB)" if mem is not None else "out of memory"
+    elif code is not None and code < 0:
+        reason = f"killed by {signal.Signals(-code).name}{_where(result, status)}"
+    elif code not in (0, None):
+        err = status.get("error") or _last_log_line(Path(spec.out_dir) / "runner.log")
+        reason = f"exit code {code}{_where(result, status)}" + (f": {err}" if err else "")
+    elif status.get("failure"):
+        reason = str(status["failure"])
+    elif result.poses == 0:
+        save = (status.get("info") or {}).get("save_crash")
+        reason = "no poses" + (f" ({save})" if save else "")
+    result.failure = reason
+    result.outcome = "failed" if reason else "succeeded"
+
+
+def _where(result: RunResult, status: dict[str, Any]) -> str:
+    if result.delivered == 0:
+        return " before the first frame (while the system started)"
+    return f" after {result.delivered} delivered frames"
+
+
+def _last_log_line(path: Path) -> str:
+    """The runner's last words: a system that calls exit() leaves no status file, only its log."""
+    try:
+        lines = [ln.strip() for ln in path.read_text(errors="replace").splitlines() if ln.strip()]
+    except OSError:
+        return ""
+    return lines[-1][:300] if lines else ""
+
+
+def _phase_stats(spec: RunSpec, transitions: list[dict[str, Any]], ev: Any, n: int) -> list[dict[str, Any]]:
+    """Per phase: frames in it, the share received, and the share of received frames with a pose."""
+    bounds = [t["frame"] for t in transitions] + [n]
+    out = []
+    for k, tr in enumerate(transitions):
+        lo, hi = bounds[k], max(bounds[k], min(bounds[k + 1], n))
+        frames = range(lo, hi)
+        received = [i for i in frames if i in ev.delivered]
+        posed = [i for i in received if ev.done.get(i, {}).get("pose_valid")]
+        out.append({
+            "phase": tr["phase"], "first_frame": lo, "last_frame": hi - 1, "frames": len(frames),
+            "received_pct": 100.0 * len(received) / len(frames) if frames else None,
+            "posed_pct": 100.0 * len(posed) / len(received) if received else None,
+            "t": tr.get("t"), "caps": tr.get("caps", dict(spec.phases[k].caps)),
+        })
+    return out
+

@@ -1,0 +1,248 @@
+"""Run results and cells, aggregated the way the paper does.
+
+A run's numbers are derived from the files its runner streamed (events,
+trajectory) rather than from anything the runner reported at the end, so a
+run that crashed or was killed still has its frame loss and its poses.
+Cells follow the paper: frame loss is the mean over all runs; ATE, SPE and K
+are means over successful runs; a cell with no successful run is failed.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+
+@dataclass
+class FrameEvents:
+    """What happened to each selected frame, read back from ``events.csv``."""
+
+    ready: float | None = None
+    end: float | None = None
+    delivered: dict[int, dict[str, float | None]] = field(default_factory=dict)
+    dropped: dict[int, dict[str, float | None]] = field(default_factory=dict)
+    done: dict[int, dict[str, Any]] = field(default_factory=dict)
+
+    @property
+    def clock_start(self) -> float | None:
+        """First hand-off of a frame that had an arrival (the deadline clock's start)."""
+        arrivals = [d["arrival"] for d in self.delivered.values() if d["arrival"] is not None]
+        return min(arrivals) if arrivals else self.ready
+
+
+def _float(s: str) -> float | None:
+    return float(s) if s not in ("", None) else None
+
+
+def read_events(path: Path) -> FrameEvents:
+    ev = FrameEvents()
+    if not path.is_file():
+        return ev
+    with open(path, newline="", encoding="utf-8") as fh:
+        for row in csv.DictReader(fh):
+            kind = row.get("event")
+            if kind is None or row.get("time_s") is None:  # a line cut short by a kill
+                continue
+            t = _float(row["time_s"])
+            if kind == "ready":
+                ev.ready = t
+            elif kind == "end":
+                ev.end = t
+            elif kind in ("deliver", "drop", "done"):
+                try:
+                    index = int(row["index"])
+                except (TypeError, ValueError):
+                    continue
+                entry = {"stamp": _float(row["stamp"]), "arrival": _float(row["arrival_s"]), "t": t}
+                if kind == "deliver":
+                    ev.delivered[index] = entry
+                elif kind == "drop":
+                    ev.dropped[index] = entry
+                else:
+                    ev.done[index] = {"t": t, "state": row.get("state", ""), "pose_valid": row.get("pose_valid") == "1"}
+    return ev
+
+
+def write_droplog(ev: FrameEvents, stamps: list[float], path: Path) -> None:
+    """Per selected frame: status, arrival, hand-off and next request, in seconds from the clock start."""
+    t0 = ev.clock_start or 0.0
+
+    def rel(v: float | None) -> str:
+        return "" if v is None else f"{v - t0:.6f}"
+
+    with open(path, "w", newline="", encoding="utf-8") as fh:
+        w = csv.writer(fh)
+        w.writerow(["index", "stamp", "status", "arrival_s", "handoff_s", "next_request_s", "state", "pose_valid"])
+        for i, stamp in enumerate(stamps):
+            if i in ev.delivered:
+                d, done = ev.delivered[i], ev.done.get(i, {})
+                w.writerow([i, f"{stamp:.9f}", "delivered", rel(d["arrival"]), rel(d["t"]), rel(done.get("t")),
+                            done.get("state", ""), int(bool(done.get("pose_valid")))])
+            elif i in ev.dropped:
+                d = ev.dropped[i]
+                w.writerow([i, f"{stamp:.9f}", "dropped", rel(d["arrival"]), rel(d["t"]), "", "", 0])
+            else:
+                w.writerow([i, f"{stamp:.9f}", "never delivered", "", "", "", "", 0])
+
+
+@dataclass
+class RunResult:
+    run_id: str
+    system: str
+    sensor: str
+    dataset: str
+    labels: dict[str, Any] = field(default_factory=dict)
+    outcome: str = "failed"  # succeeded | failed
+    failure: str | None = None
+    valid: bool = True  # False: the constraint itself was not in force (a cap that did not take)
+    invalid_reason: str | None = None
+    selected: int = 0
+    delivered: int = 0
+    dropped: int = 0
+    frame_loss_pct: float = 0.0
+    poses: int = 0
+    matched: int = 0
+    ate_m: float | None = None
+    spe_m: float | None = None
+    metric_note: str | None = None
+    caps: dict[str, float] = field(default_factory=dict)
+    cap_binding: dict[str, bool] = field(default_factory=dict)
+    telemetry: dict[str, Any] = field(default_factory=dict)
+    phases: list[dict[str, Any]] = field(default_factory=list)
+    exit_code: int | None = None
+    wall_s: float = 0.0
+    tracking_s: float | None = None
+    system_info: dict[str, Any] = field(default_factory=dict)
+    artifacts: dict[str, str] = field(default_factory=dict)
+    warnings: list[str] = field(default_factory=list)
+
+    @property
+    def succeeded(self) -> bool:
+        return self.outcome == "succeeded"
+
+    @property
+    def cpu_mean_cores(self) -> float | None:
+        return self.telemetry.get("slam", {}).get("cpu_mean_cores")
+
+    def to_dict(self) -> dict[str, Any]:
+        return _clean(asdict(self))
+
+    def write(self, path: Path) -> None:
+        path.write_text(json.dumps(self.to_dict(), indent=2, sort_keys=True))
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "RunResult":
+        return cls(**{k: v for k, v in d.items() if k in cls.__dataclass_fields__})
+
+
+def _clean(obj: Any) -> Any:
+    """JSON has no NaN: undefined numbers become null."""
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    if isinstance(obj, dict):
+        return {k: _clean(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_clean(v) for v in obj]
+    return obj
+
+
+def _mean(values: list[float]) -> float | None:
+    values = [v for v in values if v is not None and math.isfinite(v)]
+    return sum(values) / len(values) if values else None
+
+
+@dataclass
+class Cell:
+    """One system x dataset x constraint setting, over its repeats."""
+
+    key: str
+    system: str
+    dataset: str
+    column: str
+    runs: list[RunResult]
+    labels: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def uid(self) -> str:
+        """Unique within a session: the same setting may be a cell of two experiments."""
+        return f"{self.labels.get('experiment') or 'results'}--{self.key}"
+
+    @property
+    def succeeded_runs(self) -> list[RunResult]:
+        return [r for r in self.runs if r.succeeded]
+
+    @property
+    def failed(self) -> bool:
+        return not self.succeeded_runs
+
+    @property
+    def frame_loss_pct(self) -> float | None:
+        return _mean([r.frame_loss_pct for r in self.runs])
+
+    def _ok_mean(self, attr: str) -> float | None:
+        return _mean([getattr(r, attr) for r in self.succeeded_runs])
+
+    @property
+    def ate_m(self) -> float | None:
+        return self._ok_mean("ate_m")
+
+    @property
+    def spe_m(self) -> float | None:
+        return self._ok_mean("spe_m")
+
+    @property
+    def poses(self) -> float | None:
+        return self._ok_mean("poses")
+
+    @property
+    def cpu_mean_cores(self) -> float | None:
+        return _mean([r.cpu_mean_cores for r in self.runs])
+
+    @property
+    def failures(self) -> list[str]:
+        return [r.failure or "" for r in self.runs if not r.succeeded]
+
+    @property
+    def outcome(self) -> str:
+        return "failed" if self.failed else "succeeded"
+
+    @property
+    def failure(self) -> str | None:
+        """Why the cell failed: the distinct reasons of its runs."""
+        return "; ".join(dict.fromkeys(self.failures)) if self.failed else None
+
+    @property
+    def folder(self) -> Path | None:
+        """The folder holding every run's artifacts (one sub-folder per repeat)."""
+        summary = self.runs[0].artifacts.get("summary") if self.runs else None
+        return Path(summary).parent.parent if summary else None
+
+    def telemetry_mean(self, group: str, key: str) -> float | None:
+        return _mean([r.telemetry.get(group, {}).get(key) for r in self.runs])
+
+    def telemetry_peak(self, group: str, key: str) -> float | None:
+        values = [r.telemetry.get(group, {}).get(key) for r in self.runs]
+        values = [v for v in values if v is not None]
+        return max(values) if values else None
+
+    def entry(self) -> str:
+        """The paper's table entry: ``loss/ATE/SPE [K]`` or ``loss / x``."""
+        loss = f"{self.frame_loss_pct:.0f}" if self.frame_loss_pct is not None else "?"
+        note = f" ({self.labels['note']})" if self.labels.get("note") not in (None, "") else ""
+        if self.failed:
+            return f"{loss} / \u00d7{note}"
+        ate = f"{self.ate_m:.3f}" if self.ate_m is not None else "?"
+        spe = f"{self.spe_m:.3f}" if self.spe_m is not None else "?"
+        return f"{loss}/{ate}/{spe} [{self.poses:.0f}]{note}"
+
+    def to_dict(self) -> dict[str, Any]:
+        return _clean({
+            "key": self.key, "uid": self.uid, "system": self.system, "dataset": self.dataset, "column": self.column,
+            "labels": self.labels, "failed": self.failed, "frame_loss_pct": self.frame_loss_pct,
+            "ate_m": self.ate_m, "spe_m": self.spe_m, "poses": self.poses, "cpu_mean_cores": self.cpu_mean_cores,
+            "entry": self.entry(), "failures": self.failures, "runs": [r.run_id for r in self.runs],
+        })

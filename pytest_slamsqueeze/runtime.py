@@ -1,0 +1,90 @@
+"""Where the runner lives: a runtime starts it from a spec file and hands back a process handle.
+
+The orchestrator only ever passes a spec path and an artifact folder, so the
+local runtime (a subprocess placed in the run's cgroup before it execs) and a
+container runtime are interchangeable.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Callable, Protocol
+
+
+class RunnerHandle(Protocol):
+    pid: int
+
+    def poll(self) -> int | None: ...
+
+    def terminate(self, grace_s: float = 5.0) -> int: ...
+
+
+class Runtime(Protocol):
+    name: str
+
+    def start(self, spec_path: Path, out_dir: Path, env: dict[str, str],
+              preexec: Callable[[], None] | None) -> RunnerHandle: ...
+
+
+class LocalProcess:
+    """A runner subprocess in its own session, so a terminal's Ctrl-C reaches only pytest,
+    which then stops the runner in order (SIGTERM, then SIGKILL)."""
+
+    def __init__(self, popen: subprocess.Popen[bytes], log: object) -> None:
+        self._popen = popen
+        self._log = log
+        self.pid = popen.pid
+
+    def poll(self) -> int | None:
+        code = self._popen.poll()
+        if code is not None:
+            self._close_log()
+        return code
+
+    def terminate(self, grace_s: float = 5.0) -> int:
+        if self._popen.poll() is None:
+            try:
+                os.killpg(self._popen.pid, signal.SIGTERM)
+            except ProcessLookupError:
+                pass
+            deadline = time.monotonic() + grace_s
+            while self._popen.poll() is None and time.monotonic() < deadline:
+                time.sleep(0.02)
+            if self._popen.poll() is None:
+                try:
+                    os.killpg(self._popen.pid, signal.SIGKILL)
+                except ProcessLookupError:
+                    pass
+        code = self._popen.wait()
+        self._close_log()
+        return code
+
+    def _close_log(self) -> None:
+        close = getattr(self._log, "close", None)
+        if close:
+            close()
+
+
+class LocalRuntime:
+    name = "local"
+
+    def __init__(self, python: str | None = None) -> None:
+        self.python = python or sys.executable
+
+    def start(self, spec_path: Path, out_dir: Path, env: dict[str, str],
+              preexec: Callable[[], None] | None) -> LocalProcess:
+        log = open(out_dir / "runner.log", "ab")
+        full_env = dict(os.environ)
+        full_env.update(env)
+        full_env.setdefault("PYTHONUNBUFFERED", "1")
+        popen = subprocess.Popen(
+            [self.python, "-m", "pytest_slamsqueeze.runner", str(spec_path)],
+            stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
+            env=full_env, cwd=str(out_dir), preexec_fn=preexec, start_new_session=True,
+        )
+        return LocalProcess(popen, log)

@@ -1,0 +1,201 @@
+"""ORB-SLAM3 through the ``pyorbslam3`` wheel.
+
+Tracking failure, as the paper counts it, is ORB-SLAM3 losing track without
+relocalising, or resetting its map (the reset deletes every pose of the old
+map from the saved trajectory). ORB-SLAM3 reports ``LOST`` only after its
+relocalisation attempts ran out, and the frame after it starts a new map, so
+both are read off the per-frame tracking state. The trajectory is saved with
+ORB-SLAM3's EuRoC writer, which keeps the largest map only (its TUM writer
+mixes frames of every map in one frame of reference). Saving with no keyframe
+in any map segfaults inside ORB-SLAM3, so the save runs in a forked child and
+a crash there means "no poses" instead of a lost run.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import hashlib
+import os
+import signal
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from pytest_slamsqueeze.adapter import SystemAdapter, TrackOutput
+from pytest_slamsqueeze.datasets.base import Calibration, FrameRef, Sequence
+from pytest_slamsqueeze.trajectory import Trajectory, quat_wxyz_to_rotation, read_tum, rotation_to_quat_wxyz, write_tum
+
+from . import settings as settings_mod
+from . import vocabulary
+
+SENSOR_NAMES = {
+    "mono": "MONOCULAR",
+    "stereo": "STEREO",
+    "rgbd": "RGBD",
+    "mono-inertial": "IMU_MONOCULAR",
+    "stereo-inertial": "IMU_STEREO",
+    "rgbd-inertial": "IMU_RGBD",
+}
+
+
+def _state_name(state: Any) -> str:
+    return str(state).rsplit(".", 1)[-1]
+
+
+class OrbSlam3(SystemAdapter):
+    name = "orbslam3"
+    sensors = tuple(SENSOR_NAMES)
+
+    @classmethod
+    def missing(cls) -> str | None:
+        try:
+            import pyorbslam3  # noqa: F401
+        except ImportError as exc:
+            return f"pyorbslam3 is not installed or cannot load ({exc}); pip install pyorbslam3"
+        return None
+
+    # -- pytest process ----------------------------------------------------
+    def prepare(self, sequence: Sequence, frames: list[FrameRef], sensor: str, cache_dir: Path) -> dict[str, Any]:
+        vocab, source = self._vocabulary(sequence, cache_dir)
+        calib = sequence.calibration()
+        text = settings_mod.settings_text(calib, sensor)
+        digest = hashlib.sha256(text.encode()).hexdigest()[:12]
+        settings = cache_dir / "orbslam3" / "settings" / f"{sequence.kind}-{sensor}-{digest}.yaml"
+        if not settings.is_file():
+            settings.parent.mkdir(parents=True, exist_ok=True)
+            tmp = settings.with_suffix(f".part{os.getpid()}")
+            tmp.write_text(text)
+            os.replace(tmp, settings)
+        cam = calib.cameras.get("cam0") or calib.cameras["rgb"]
+        return {
+            "vocabulary": str(vocab),
+            "vocabulary_source": source,
+            "settings": str(settings),
+            "T_BS": cam.T_BS,
+        }
+
+    def _vocabulary(self, sequence: Sequence, cache_dir: Path) -> tuple[Path, str]:
+        env = os.environ.get("PYORBSLAM3_VOCAB")
+        if env and Path(env).is_file():
+            return Path(env), f"PYORBSLAM3_VOCAB={env}"
+        cached = Path(
+            os.environ.get("PYORBSLAM3_CACHE")
+            or Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "pyorbslam3"
+        ) / "ORBvoc.txt"
+        if cached.is_file():
+            return cached, f"cached ORBvoc.txt ({cached})"
+        images = [next(iter(f.paths.values())) for f in sequence.frames]
+        key = vocabulary.images_key(images, 10, 4)
+        out = cache_dir / "orbslam3" / "vocabulary" / f"{sequence.kind}-{key}-k10L4.txt"
+        out.parent.mkdir(parents=True, exist_ok=True)
+        with open(out.with_suffix(".lock"), "w") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)  # xdist workers share one training
+            if not out.is_file():
+                vocabulary.train_file(images, out)
+        return out, f"trained k=10 L=4 from {len(images)} frames of {sequence.root}"
+
+    # -- runner process ----------------------------------------------------
+    def start(self, options: dict[str, Any], sensor: str, calibration: Calibration) -> None:
+        import pyorbslam3
+
+        self._sensor = sensor
+        self._inertial = sensor.endswith("inertial")
+        self._options = options
+        self._T_BS = np.asarray(options.get("T_BS", np.eye(4).tolist()), dtype=float)
+        self._slam = pyorbslam3.Slam(
+            options["vocabulary"], options["settings"], getattr(pyorbslam3.Sensor, SENSOR_NAMES[sensor])
+        )
+        self._ever_ok = False
+        self._lost_streaks: list[int] = []  # first frame of each LOST streak
+        self._recovered_after: int | None = None  # first OK frame after the last loss
+        self._last_state = ""
+
+    def track(self, frame: FrameRef, images: dict[str, np.ndarray], imu: np.ndarray) -> TrackOutput:
+        imu_arg = imu if self._inertial else None
+        base = self._sensor.split("-")[0]
+        if base == "stereo":
+            res = self._slam.track_stereo(images["left"], images["right"], frame.stamp, imu=imu_arg)
+        elif base == "rgbd":
+            res = self._slam.track_rgbd(images["rgb"], images["depth"], frame.stamp, imu=imu_arg)
+        else:
+            res = self._slam.track_monocular(images["image"], frame.stamp, imu=imu_arg)
+        state = _state_name(res.state)
+        self._observe(frame.index, state)
+        if not res.pose_valid:
+            return TrackOutput(False, state)
+        t_wb = np.asarray(res.pose_wc, dtype=float) @ np.linalg.inv(self._T_BS)
+        quat = rotation_to_quat_wxyz(t_wb[:3, :3])
+        return TrackOutput(True, state, tuple(t_wb[:3, 3]), tuple(quat))
+
+    def _observe(self, index: int, state: str) -> None:
+        """ORB-SLAM3 reports LOST only once relocalisation has failed; its next frame starts a new map."""
+        if state in ("OK", "OK_KLT"):
+            self._ever_ok = True
+            if self._lost_streaks and self._recovered_after is None:
+                self._recovered_after = index
+        elif state == "LOST" and self._last_state != "LOST":
+            self._lost_streaks.append(index)
+            self._recovered_after = None
+        self._last_state = state
+
+    def failure(self) -> str | None:
+        if not self._ever_ok:
+            return "never initialised"
+        if not self._lost_streaks:
+            return None
+        frames = ", ".join(str(i) for i in self._lost_streaks[:5]) + (" ..." if len(self._lost_streaks) > 5 else "")
+        if self._recovered_after is None:
+            return f"tracking lost at frame {self._lost_streaks[-1]} without relocalisation"
+        return (f"map reset: tracking lost at frame {frames} and ORB-SLAM3 started a new map, "
+                "discarding the poses of the old one")
+
+    def finish(self, trajectory_path: Path) -> None:
+        self._slam.shutdown()
+        raw = trajectory_path.with_name("trajectory_orbslam3.txt")
+        self._save_isolated(raw)
+        traj = read_tum(raw) if raw.is_file() else Trajectory.empty()
+        write_tum(trajectory_path, self._to_body(traj))
+
+    def _save_isolated(self, path: Path) -> None:
+        pid = os.fork()
+        if pid == 0:  # child: a segfault here must not take the runner down
+            try:  # the EuRoC writer keeps only the largest map; the TUM one mixes maps' frames
+                self._slam.save_trajectory_euroc(str(path) + ".euroc")
+                _euroc_to_tum(Path(str(path) + ".euroc"), path)
+            finally:
+                os._exit(0)
+        _, status = os.waitpid(pid, 0)
+        if os.WIFSIGNALED(status):
+            self._save_crash = signal.Signals(os.WTERMSIG(status)).name
+            path.unlink(missing_ok=True)
+
+    def _to_body(self, traj: Trajectory) -> Trajectory:
+        """ORB-SLAM3 saves camera poses (body poses for inertial); ground truth is the body's."""
+        if self._inertial or len(traj) == 0 or np.allclose(self._T_BS, np.eye(4)):
+            return traj
+        t_wc = np.tile(np.eye(4), (len(traj), 1, 1))
+        t_wc[:, :3, :3] = quat_wxyz_to_rotation(traj.quat_wxyz)
+        t_wc[:, :3, 3] = traj.xyz
+        t_wb = t_wc @ np.linalg.inv(self._T_BS)
+        return Trajectory(traj.stamps, t_wb[:, :3, 3], rotation_to_quat_wxyz(t_wb[:, :3, :3]))
+
+    def info(self) -> dict[str, Any]:
+        out = {
+            "vocabulary": self._options.get("vocabulary"),
+            "vocabulary_source": self._options.get("vocabulary_source"),
+            "settings": self._options.get("settings"),
+        }
+        if getattr(self, "_save_crash", None):
+            out["save_crash"] = f"ORB-SLAM3 crashed ({self._save_crash}) saving its trajectory: no keyframe in the active map"
+        return out
+
+
+def _euroc_to_tum(src: Path, dst: Path) -> None:
+    """ORB-SLAM3's EuRoC save: ``t_ns tx ty tz qx qy qz qw`` with nanosecond stamps."""
+    lines = []
+    for line in src.read_text().splitlines():
+        parts = line.split()
+        if len(parts) == 8:
+            lines.append(" ".join([f"{float(parts[0]) / 1e9:.9f}", *parts[1:]]))
+    dst.write_text("\n".join(lines) + ("\n" if lines else ""))
