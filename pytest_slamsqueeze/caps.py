@@ -501,3 +501,24 @@ class CapSet:
     def clear(self) -> None:
         """Remove every cap this set applied (the group goes on, uncapped)."""
         self.set({})
+
+
+# --------------------------------------------------------------------------- competing as processes
+
+
+def compete_as_tasks(group: Group, tasks: int) -> None:
+    """Give a workload's group the CPU weight of ``tasks`` ordinary processes.
+
+    The kernel shares CPU between sibling cgroups by weight, not by process
+    count, so 30 stress-ng workers in one group would get no more CPU than the
+    SLAM runner's one group. On a robot they are 30 processes competing with
+    SLAM's threads one for one; weighting the group by its worker count
+    restores that (v1 ``cpu.shares`` 1024 per task, v2 ``cpu.weight`` 100 per
+    task, within each version's range).
+    """
+    if tasks < 1 or not group.has("cpu"):
+        return
+    if group.version == 1:
+        group.write("cpu", "cpu.shares", str(min(1024 * tasks, 262144)))
+    else:
+        group.write("cpu", "cpu.weight", str(min(100 * tasks, 10000)))

@@ -1,0 +1,28 @@
+"""Competing workloads: stress-ng (CPU, memory bandwidth, allocation), SqueezeGPU, real co-tenants."""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+from .base import Workload, WorkloadContext, WorkloadError
+
+KINDS = {
+    "stress-cpu": "pytest_slamsqueeze.workloads.stressng:StressNg",
+    "stress-stream": "pytest_slamsqueeze.workloads.stressng:StressNg",
+    "stress-vm": "pytest_slamsqueeze.workloads.stressng:StressNg",
+    "squeezegpu": "pytest_slamsqueeze.workloads.squeezegpu:SqueezeGpuWorkload",
+    "cotenant": "pytest_slamsqueeze.workloads.cotenant:CoTenant",
+}
+
+
+def create(spec: dict[str, Any], name: str, ctx: WorkloadContext) -> Workload:
+    kind = spec.get("kind")
+    if kind not in KINDS:
+        raise WorkloadError(f"unknown workload kind {kind!r}; expected one of {', '.join(KINDS)}")
+    module, _, attr = KINDS[kind].partition(":")
+    cls = getattr(importlib.import_module(module), attr)
+    return cls(spec, name, ctx)
+
+
+__all__ = ["KINDS", "Workload", "WorkloadContext", "WorkloadError", "create"]
