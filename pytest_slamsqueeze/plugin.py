@@ -1,1 +1,191 @@
-"""pytest hooks."""
+"""pytest hooks and fixtures of pytest-slamsqueeze.
+
+The hooks are thin: each hands its work to the ``SqueezeSession`` kept in
+``config.stash`` (the pattern of pytest-benchmark and pytest-timeout), so the
+behaviour can be read and tested without pytest's hook machinery.
+"""
+
+from __future__ import annotations
+
+import signal
+import threading
+from typing import Any, Callable
+
+import pytest
+
+from . import matrix as matrix_mod
+from . import options as opts
+from .assertions import THRESHOLDS, assert_run
+from .results import Cell
+from .scenario import Scenario, inline
+from .session import STASH, DatasetHandle, SqueezeSession
+
+MARKERS = [
+    "slam(system=None, sensor=None, dataset=None): the SLAM system(s), sensor mode(s) and dataset(s) "
+    "(KIND:PATH) a test runs; each may be a list (matrix axes)",
+    "squeeze(*columns, cpu=None, memory_mb=None, disk_read_mbps=None, disk_write_mbps=None, gpu_memory_mb=None, "
+    "gpu_sm_pct=None, workload=None, deadline=True, scenario=None, columns=None, experiment=None, repeats=None, "
+    "rate=None, capacity=None, policy=None, warmup=None, frames=None): the constraint settings; list values are "
+    "axes of the matrix",
+    "slam_assert(max_frame_loss_pct=None, min_poses=None, max_ate_m=None, max_spe_m=None, must_succeed=True): "
+    "thresholds asserted automatically after the test body",
+]
+
+
+def _session(config: pytest.Config) -> SqueezeSession:
+    return config.stash[STASH]
+
+
+# -- hooks ---------------------------------------------------------------------------
+def pytest_addoption(parser: pytest.Parser) -> None:
+    opts.add_options(parser)
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_configure(config: pytest.Config) -> None:
+    for m in MARKERS:
+        config.addinivalue_line("markers", m)
+    config.stash[STASH] = SqueezeSession(config)
+    if config.pluginmanager.hasplugin("xdist"):
+        config.pluginmanager.register(_XdistHooks(config), "slamsqueeze-xdist")
+    _terminate_as_interrupt()
+
+
+def _terminate_as_interrupt() -> None:
+    """SIGTERM (a CI runner's cancel) unwinds like Ctrl-C, so every run's cleanup still happens."""
+    if threading.current_thread() is not threading.main_thread():
+        return
+    if signal.getsignal(signal.SIGTERM) is signal.SIG_DFL:
+        def handler(signum: int, frame: Any) -> None:
+            raise KeyboardInterrupt(f"signal {signum}")
+
+        signal.signal(signal.SIGTERM, handler)
+
+
+class _XdistHooks:
+    """Only registered when pytest-xdist is present: the workers share the controller's results folder."""
+
+    def __init__(self, config: pytest.Config) -> None:
+        self.config = config
+
+    def pytest_configure_node(self, node: Any) -> None:
+        node.workerinput["slamsqueeze_results"] = str(_session(self.config).results_dir)
+
+
+def pytest_sessionstart(session: pytest.Session) -> None:
+    s = _session(session.config)
+    if not s.is_controller:
+        return
+    s.start_controller(session.config)
+
+
+def pytest_report_header(config: pytest.Config) -> list[str]:
+    return _session(config).report_header()
+
+
+def pytest_generate_tests(metafunc: pytest.Metafunc) -> None:
+    if "squeeze_point" not in metafunc.fixturenames:
+        return
+    s = _session(metafunc.config)
+    points = matrix_mod.build(metafunc, s.systems(), s.datasets(), s.load_scenario, s.parse_dataset)
+    metafunc.parametrize("squeeze_point", points, ids=[p.id for p in points], indirect=True)
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_pyfunc_call(pyfuncitem: pytest.Function) -> Any:
+    """After a passing test body: the slam_assert thresholds, then the baseline comparison."""
+    result = yield  # a failing body raises here and is reported as it is
+    cell = getattr(pyfuncitem, "_slamsqueeze_cell", None)
+    if cell is None:
+        return result
+    marker = pyfuncitem.get_closest_marker("slam_assert")
+    if marker is not None:
+        unknown = set(marker.kwargs) - set(THRESHOLDS) - {"must_succeed"}
+        if unknown:
+            raise pytest.UsageError(f"{pyfuncitem.nodeid}: slam_assert: unknown keyword(s) {sorted(unknown)}")
+        assert_run(cell, **marker.kwargs)
+    cmp = getattr(pyfuncitem, "_slamsqueeze_comparison", None)
+    if cmp is not None and cmp.regressed:
+        raise AssertionError(cmp.message())
+    return result
+
+
+def pytest_terminal_summary(terminalreporter: Any, exitstatus: int, config: pytest.Config) -> None:
+    _session(config).terminal_summary(terminalreporter)
+
+
+def pytest_unconfigure(config: pytest.Config) -> None:
+    s = config.stash.get(STASH, None)
+    if s is not None:
+        s.close()
+
+
+# -- fixtures ------------------------------------------------------------------------
+@pytest.fixture(scope="session")
+def squeeze_session(request: pytest.FixtureRequest) -> SqueezeSession:
+    """The session object: options, results folder, datasets, orchestrator."""
+    return _session(request.config)
+
+
+@pytest.fixture
+def squeeze_point(request: pytest.FixtureRequest) -> matrix_mod.MatrixPoint:
+    """One point of the system x dataset x constraint matrix (parametrized from the markers)."""
+    return request.param
+
+
+@pytest.fixture
+def squeeze_dataset(squeeze_session: SqueezeSession, request: pytest.FixtureRequest) -> DatasetHandle:
+    """The dataset this test runs on: the matrix point's, else the first configured one."""
+    point = request.getfixturevalue("squeeze_point") if "squeeze_point" in request.fixturenames else None
+    kind, path = point.dataset if point is not None else squeeze_session.datasets()[0]
+    return squeeze_session.dataset(kind, path)
+
+
+@pytest.fixture
+def squeeze_context(squeeze_point: matrix_mod.MatrixPoint) -> Scenario:
+    """The constrained execution context (caps, workloads, schedule) of this test."""
+    return squeeze_point.scenario
+
+
+@pytest.fixture
+def slam_run(squeeze_session: SqueezeSession, squeeze_point: matrix_mod.MatrixPoint,
+             request: pytest.FixtureRequest) -> Cell:
+    """Runs the system on the dataset in the context, ``repeats`` times; returns the cell."""
+    return squeeze_session.run_point(squeeze_point, request.node)
+
+
+@pytest.fixture
+def slam_runner(squeeze_session: SqueezeSession, request: pytest.FixtureRequest) -> Callable[..., Cell]:
+    """Run cells from code (searches, derived settings).
+
+    ``slam_runner(point=squeeze_point, cpu=0.5)`` reruns this test's system and
+    dataset under other caps; ``system=``/``dataset=``/``sensor=`` name them
+    directly. ``record=True`` makes the cell this test's result (JUnit
+    properties, slam_assert); ``note`` is shown in parentheses in the table.
+    """
+
+    def run(system: str | None = None, dataset: str | tuple[str, str] | None = None, sensor: str | None = None,
+            scenario: Scenario | None = None, column: str | None = None, experiment: str | None = None,
+            workloads: list[dict[str, Any]] | None = None, deadline: bool = True,
+            point: matrix_mod.MatrixPoint | None = None, record: bool = False, note: str | None = None,
+            **kwargs: Any) -> Cell:
+        overrides = dict(point.overrides) if point is not None else {}
+        overrides.update({k: kwargs.pop(k) for k in list(kwargs) if k in matrix_mod.RUN_OVERRIDES})
+        if scenario is None:
+            scenario = inline(kwargs, workloads or [], deadline=deadline, name=column)
+        elif kwargs:
+            raise TypeError(f"slam_runner: caps {sorted(kwargs)} given together with a scenario")
+        if isinstance(dataset, str):
+            ds = squeeze_session.parse_dataset(dataset)
+        else:
+            ds = dataset or (point.dataset if point is not None else squeeze_session.datasets()[0])
+        new = matrix_mod.MatrixPoint(
+            system=system or (point.system if point is not None else "orbslam3"),
+            sensor=sensor or (point.sensor if point is not None else None), dataset=ds, scenario=scenario,
+            column=point.column if point is not None else 0,
+            experiment=experiment or (point.experiment if point is not None else request.module.__name__),
+            overrides=tuple(overrides.items()), dataset_tag=point.dataset_tag if point is not None else "",
+        )
+        return squeeze_session.run_point(new, request.node, record=record, labels={"note": note} if note else None)
+
+    return run

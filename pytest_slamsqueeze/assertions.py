@@ -1,0 +1,81 @@
+"""Assertion helpers: thresholds on a run's (or cell's) frame loss, pose count, ATE and SPE.
+
+A failure says, in a few lines, which cell it was, every metric against its
+threshold, the caps in force and where the artifacts are, because the person
+reading a red CI job has only that message.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from .results import Cell, RunResult
+
+THRESHOLDS = ("max_frame_loss_pct", "min_poses", "max_ate_m", "max_spe_m")
+
+
+class SlamAssertionError(AssertionError):
+    pass
+
+
+def _fmt(v: float | None, unit: str, digits: int = 3) -> str:
+    if v is None:
+        return "n/a"
+    return f"{v:.{digits}f}{unit}" if unit != "" else f"{v:.0f}"
+
+
+def _caps_text(caps: dict[str, Any]) -> str:
+    units = {"cpu": " cores", "memory_mb": " MB", "disk_read_mbps": " MB/s read", "disk_write_mbps": " MB/s write",
+             "gpu_memory_mb": " MB GPU", "gpu_sm_pct": " % GPU SM"}
+    return ", ".join(f"{k.split('_')[0]} {v:g}{units.get(k, '')}" for k, v in caps.items()) or "none"
+
+
+def check(result: Cell | RunResult, *, max_frame_loss_pct: float | None = None, min_poses: float | None = None,
+          max_ate_m: float | None = None, max_spe_m: float | None = None, must_succeed: bool = True) -> list[str]:
+    """Lines for every metric, each ending in ``ok`` or ``FAIL``; ``FAIL`` lines mean the check failed."""
+    failed = result.failed if isinstance(result, Cell) else not result.succeeded
+    loss, poses = result.frame_loss_pct, result.poses
+    ate, spe = result.ate_m, result.spe_m
+    rows = []
+
+    def row(name: str, value: str, rule: str, ok: bool) -> None:
+        rows.append(f"  {name:<11} {value:>10}  {rule:<14} {'ok' if ok else 'FAIL'}")
+
+    if must_succeed:
+        reason = "; ".join(result.failures) if isinstance(result, Cell) else (result.failure or "")
+        row("outcome", "failed" if failed else "succeeded", "succeeded", not failed)
+        if failed and reason:
+            rows[-1] += f" ({reason})"
+    if max_frame_loss_pct is not None:
+        row("frame loss", _fmt(loss, " %", 1), f"<= {max_frame_loss_pct:g} %", loss is not None and loss <= max_frame_loss_pct)
+    if min_poses is not None:
+        row("poses K", _fmt(poses, ""), f">= {min_poses:g}", poses is not None and poses >= min_poses)
+    if max_ate_m is not None:
+        row("ATE", _fmt(ate, " m"), f"<= {max_ate_m:g} m", ate is not None and ate <= max_ate_m)
+    if max_spe_m is not None:
+        row("SPE", _fmt(spe, " m"), f"<= {max_spe_m:g} m", spe is not None and spe <= max_spe_m)
+    return rows
+
+
+def describe(result: Cell | RunResult) -> tuple[str, dict[str, Any], str]:
+    if isinstance(result, Cell):
+        caps = result.labels.get("caps", {})
+        return result.key, caps, str(result.folder or "")
+    return str(result.labels.get("cell", result.run_id)), result.caps, str(Path(result.artifacts.get("summary", ".")).parent)
+
+
+def assert_run(result: Cell | RunResult, *, max_frame_loss_pct: float | None = None, min_poses: float | None = None,
+               max_ate_m: float | None = None, max_spe_m: float | None = None, must_succeed: bool = True) -> None:
+    """Fail with a readable message when any threshold is not met."""
+    rows = check(result, max_frame_loss_pct=max_frame_loss_pct, min_poses=min_poses, max_ate_m=max_ate_m,
+                 max_spe_m=max_spe_m, must_succeed=must_succeed)
+    bad = [r for r in rows if "FAIL" in r]
+    if not bad:
+        return
+    name, caps, folder = describe(result)
+    runs = len(result.runs) if isinstance(result, Cell) else 1
+    lines = [f"{name}: {len(bad)} of {len(rows)} checks failed ({runs} run{'s' if runs != 1 else ''})"]
+    lines += rows
+    lines.append(f"  caps: {_caps_text(caps)}; artifacts: {folder}")
+    raise SlamAssertionError("\n".join(lines))

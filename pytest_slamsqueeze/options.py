@@ -1,0 +1,204 @@
+"""Command-line, environment and ini options, resolved once with one precedence.
+
+Precedence is marker > command line > environment > ini > default, as in
+pytest-timeout. Every value is checked here, at configure time, so a bad
+option fails the session before collection with a message naming the option,
+instead of failing every test later.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import pytest
+
+from .spec import POLICIES
+
+DATASET_KINDS = ("euroc", "tum", "kitti", "synthetic")
+EMBEDDED = "embedded"
+
+
+@dataclass(frozen=True)
+class Option:
+    name: str  # --squeeze-NAME, ini squeeze_NAME, env SLAMSQUEEZE_NAME
+    help: str
+    default: Any = None
+    type: Callable[[str], Any] = str
+    flag: bool = False
+    multiple: bool = False
+
+    @property
+    def cli(self) -> str:
+        return "--squeeze-" + self.name
+
+    @property
+    def dest(self) -> str:
+        return "squeeze_" + self.name.replace("-", "_")
+
+    @property
+    def env(self) -> str:
+        return "SLAMSQUEEZE_" + self.name.replace("-", "_").upper()
+
+
+def _positive_int(s: str) -> int:
+    v = int(s)
+    if v < 1:
+        raise ValueError("must be an integer >= 1")
+    return v
+
+
+def _nonneg_int(s: str) -> int:
+    v = int(s)
+    if v < 0:
+        raise ValueError("must be an integer >= 0")
+    return v
+
+
+def _positive_float(s: str) -> float:
+    v = float(s)
+    if not (math.isfinite(v) and v > 0):
+        raise ValueError("must be a number > 0")
+    return v
+
+
+def _policy(s: str) -> str:
+    if s not in POLICIES:
+        raise ValueError(f"must be one of {', '.join(POLICIES)}")
+    return s
+
+
+def _bool(s: str) -> bool:
+    low = str(s).strip().lower()
+    if low in ("1", "true", "yes", "on"):
+        return True
+    if low in ("0", "false", "no", "off", ""):
+        return False
+    raise ValueError("must be true or false")
+
+
+def _tolerances(s: str) -> dict[str, float]:
+    """``loss=5,ate=0.01,spe=0.02``: allowed regression per metric (percentage points / metres)."""
+    out: dict[str, float] = {}
+    for part in filter(None, (p.strip() for p in s.split(","))):
+        key, sep, value = part.partition("=")
+        if not sep or key not in ("loss", "ate", "spe", "poses"):
+            raise ValueError(f"{part!r}: expected loss=N, ate=M, spe=M or poses=N")
+        v = float(value)
+        if not (math.isfinite(v) and v >= 0):
+            raise ValueError(f"{part!r}: tolerance must be >= 0")
+        out[key] = v
+    return out
+
+
+OPTIONS = [
+    Option("dataset", "dataset as KIND:PATH (KIND: euroc, tum, kitti, synthetic; 'synthetic:embedded' renders "
+           "the default sequence); repeat for several", default=[f"synthetic:{EMBEDDED}"], multiple=True),
+    Option("data-root", "folder that relative dataset paths are resolved against", default=None),
+    Option("systems", "comma-separated SLAM systems to run (default: every installed one)", default=None),
+    Option("repeats", "runs per cell (the paper uses 3)", default=3, type=_positive_int),
+    Option("frames", "frames of the sequence to select (default: all)", default=None, type=_positive_int),
+    Option("first-frame", "index of the first selected frame", default=0, type=_nonneg_int),
+    Option("rate", "camera rate in Hz (default: the dataset's nominal rate)", default=None, type=_positive_float),
+    Option("capacity", "deadline iterator buffer capacity in frames", default=2, type=_positive_int),
+    Option("policy", "deadline iterator drop policy: drop_oldest or drop_newest", default="drop_oldest", type=_policy),
+    Option("warmup", "frames delivered on request and never dropped before the clock starts", default=0,
+           type=_nonneg_int),
+    Option("t-max-diff", "max timestamp difference for associating poses with ground truth (s); TUM uses 0.02",
+           default=0.01, type=_positive_float),
+    Option("results", "session results folder (default: .slamsqueeze/<date-time>)", default=None),
+    Option("cache", "cache for rendered sequences and vocabularies (default: ~/.cache/slamsqueeze)", default=None),
+    Option("telemetry-interval", "telemetry sampling interval in seconds", default=0.1, type=_positive_float),
+    Option("timeout", "seconds before a run is killed and failed", default=900.0, type=_positive_float),
+    Option("preload", "read every selected frame into memory before the clock starts", default=False,
+           type=_bool, flag=True),
+    Option("hami-lib", "path of HAMi-core's libvgpu.so for GPU memory/compute caps", default=None),
+    Option("save", "store this session's cells as a baseline under NAME", default=None),
+    Option("compare", "compare each cell with the stored baseline NAME and fail regressions", default=None),
+    Option("baselines", "folder of stored baselines (default: .slamsqueeze/baselines under the rootdir)",
+           default=None),
+    Option("tolerance", "allowed regression for --squeeze-compare, e.g. loss=5,ate=0.01,spe=0.02",
+           default="loss=5,ate=0.01,spe=0.02", type=_tolerances),
+    Option("cpusets", "with pytest-xdist: give each worker its own cores instead of serialising runs",
+           default=False, type=_bool, flag=True),
+]
+BY_NAME = {o.name: o for o in OPTIONS}
+
+
+def add_options(parser: pytest.Parser) -> None:
+    group = parser.getgroup("slamsqueeze", "SLAM runs under resource constraints (pytest-slamsqueeze)")
+    for o in OPTIONS:
+        default_text = o.default if not isinstance(o.default, list) else ", ".join(o.default)
+        help_text = f"{o.help} [env {o.env}; ini {o.dest}; default: {default_text}]"
+        if o.flag:
+            group.addoption(o.cli, action="store_const", const="true", dest=o.dest, default=None, help=help_text)
+        elif o.multiple:
+            group.addoption(o.cli, action="append", dest=o.dest, default=None, metavar="VALUE", help=help_text)
+        else:
+            group.addoption(o.cli, action="store", dest=o.dest, default=None, metavar="VALUE", help=help_text)
+        parser.addini(o.dest, help=o.help, type="linelist" if o.multiple else "string", default=None)
+
+
+class OptionError(pytest.UsageError):
+    pass
+
+
+@dataclass
+class Settings:
+    values: dict[str, Any] = field(default_factory=dict)
+    sources: dict[str, str] = field(default_factory=dict)
+
+    def __getitem__(self, name: str) -> Any:
+        return self.values[name]
+
+
+def _convert(o: Option, raw: Any, source: str) -> Any:
+    items = raw if isinstance(raw, list) else [raw]
+    try:
+        converted = [o.type(str(x)) for x in items]
+    except (ValueError, TypeError) as exc:
+        raise OptionError(f"{o.cli} ({source}): invalid value {raw!r}: {exc}") from None
+    return converted if o.multiple else converted[0]
+
+
+def resolve(config: pytest.Config) -> Settings:
+    """Command line > environment > ini > default, each value validated."""
+    settings = Settings()
+    for o in OPTIONS:
+        raw, source = config.getoption(o.dest), o.cli
+        if raw is None and os.environ.get(o.env) not in (None, ""):
+            env = os.environ[o.env]
+            raw = [s.strip() for s in env.split(";") if s.strip()] if o.multiple else env  # several: a;b
+            source = f"env {o.env}"
+        if raw is None or raw == []:
+            ini = config.getini(o.dest)
+            if ini not in (None, "", []):
+                raw, source = ini, f"ini {o.dest}"
+        if raw is None or raw == []:
+            settings.values[o.name], settings.sources[o.name] = o.default, "default"
+            continue
+        settings.values[o.name], settings.sources[o.name] = _convert(o, raw, source), source
+    _check_datasets(settings)
+    return settings
+
+
+def parse_dataset(text: str, data_root: str | None, source: str = "--squeeze-dataset") -> tuple[str, str]:
+    kind, sep, path = text.partition(":")
+    if not sep or kind not in DATASET_KINDS or not path:
+        raise OptionError(f"{source}: {text!r} is not KIND:PATH with KIND one of {', '.join(DATASET_KINDS)}")
+    if kind == "synthetic" and path == EMBEDDED:
+        return kind, path
+    p = Path(path).expanduser()
+    if not p.is_absolute() and data_root:
+        p = Path(data_root).expanduser() / p
+    if not p.exists():
+        raise OptionError(f"{source}: dataset root {str(p)!r} does not exist")
+    return kind, str(p.resolve())
+
+
+def _check_datasets(settings: Settings) -> None:
+    source = settings.sources["dataset"]
+    settings.values["dataset"] = [parse_dataset(d, settings["data-root"], source) for d in settings["dataset"]]

@@ -1,0 +1,414 @@
+"""The squeeze session: everything the hooks delegate to, kept in ``config.stash``.
+
+One per pytest process (the controller and each xdist worker). It owns the
+resolved options, the results folder, the datasets opened so far, the cgroup
+session and the orchestrator, and the cells this process produced. Cells are
+written to the results folder as they finish, so the controller can build
+one table from every worker's cells.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import json
+import os
+import platform
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Iterator
+
+import pytest
+
+from . import options as opts
+from .adapter import alignment_for, known_systems, load_adapter
+from .datasets import DatasetError, Sequence, open_dataset
+from .matrix import MatrixPoint
+from .orchestrator import Orchestrator, RunContext
+from .results import Cell, RunResult
+from .scenario import Scenario
+from .spec import DatasetSpec, DeadlineSpec, RunSpec, SystemSpec
+
+STASH: pytest.StashKey["SqueezeSession"] = pytest.StashKey()
+
+
+@dataclass
+class DatasetHandle:
+    """A dataset by kind and root, opened once per session."""
+
+    kind: str
+    path: str
+    sequence: Sequence
+
+    @property
+    def name(self) -> str:
+        return f"{self.kind}:{Path(self.path).name}"
+
+
+def _default_cache() -> Path:
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "slamsqueeze"
+
+
+class SqueezeSession:
+    def __init__(self, config: pytest.Config) -> None:
+        self.config = config
+        self.settings = opts.resolve(config)
+        workerinput = getattr(config, "workerinput", None)
+        self.worker_id: str | None = workerinput.get("workerid") if workerinput else None
+        self.worker_count = int(workerinput.get("workercount", 1)) if workerinput else 1
+        self.cache_dir = Path(self.settings["cache"] or _default_cache()).expanduser()
+        if workerinput and "slamsqueeze_results" in workerinput:
+            self.results_dir = Path(workerinput["slamsqueeze_results"])
+        else:
+            base = self.settings["results"]
+            stamp = time.strftime("%Y%m%d-%H%M%S")
+            self.results_dir = (Path(base) if base else config.rootpath / ".slamsqueeze" / stamp).resolve()
+        self._sequences: dict[tuple[str, str], DatasetHandle] = {}
+        self._cg: Any = None
+        self._cg_reason: str | None = None
+        self._orchestrator: Orchestrator | None = None
+        self.cells: list[Cell] = []
+        self.messages: list[str] = []
+        self._check_systems()
+        self.baseline_dir = Path(self.settings["baselines"] or config.rootpath / ".slamsqueeze" / "baselines")
+        self._baseline: dict[str, Any] | None = None
+        if self.settings["compare"]:
+            from . import baseline
+
+            try:
+                self._baseline = baseline.load(self.baseline_dir, self.settings["compare"])
+            except (FileNotFoundError, ValueError) as exc:
+                raise opts.OptionError(f"--squeeze-compare: {exc}") from None
+
+    # -- configuration -------------------------------------------------------------
+    @property
+    def is_controller(self) -> bool:
+        return self.worker_id is None
+
+    def _check_systems(self) -> None:
+        wanted = self.settings["systems"]
+        if not wanted:
+            return
+        known = known_systems()
+        for name in [s.strip() for s in wanted.split(",") if s.strip()]:
+            if name not in known and ":" not in name:
+                raise opts.OptionError(f"--squeeze-systems ({self.settings.sources['systems']}): unknown SLAM system "
+                                       f"{name!r}; known: {', '.join(sorted(known))} (or module:Class)")
+
+    def systems(self) -> list[str]:
+        """The systems to run: those named by --squeeze-systems, else every registered one."""
+        wanted = self.settings["systems"]
+        if wanted:
+            return [s.strip() for s in wanted.split(",") if s.strip()]
+        return sorted(known_systems())
+
+    def datasets(self) -> list[tuple[str, str]]:
+        return list(self.settings["dataset"])
+
+    def parse_dataset(self, text: str) -> tuple[str, str]:
+        return opts.parse_dataset(text, self.settings["data-root"], source="slam marker dataset")
+
+    def load_scenario(self, path: str | Path) -> Scenario:
+        from . import scenario as scenario_mod
+
+        load = getattr(scenario_mod, "load", None)
+        if load is None:
+            raise pytest.UsageError(f"scenario files are not supported yet: {path}")
+        p = Path(path)
+        if not p.is_absolute():
+            p = Path(self.config.rootpath) / p
+        return load(p)
+
+    # -- datasets ------------------------------------------------------------------
+    def dataset(self, kind: str, path: str) -> DatasetHandle:
+        key = (kind, path)
+        if key not in self._sequences:
+            real = self._materialise(kind, path)
+            try:
+                seq = open_dataset(kind, real)
+            except DatasetError as exc:
+                raise pytest.UsageError(f"dataset {kind}:{path}: {exc}") from None
+            self._sequences[key] = DatasetHandle(kind, str(real), seq)
+        return self._sequences[key]
+
+    def _materialise(self, kind: str, path: str) -> Path:
+        """``synthetic:embedded`` is rendered once into the cache (500 frames, seed 0)."""
+        if not (kind == "synthetic" and path == opts.EMBEDDED):
+            return Path(path)
+        from .datasets.synthetic import ensure_rendered
+
+        out = self.cache_dir / "synthetic" / "embedded-seed0-500"
+        out.parent.mkdir(parents=True, exist_ok=True)
+        with self._file_lock(out.parent / ".render.lock"):
+            started = time.monotonic()
+            ensure_rendered(out, frames=500, seed=0)
+            took = time.monotonic() - started
+            if took > 5:
+                self.messages.append(f"rendered the embedded synthetic sequence into {out} in {took:.0f} s")
+        return out
+
+    # -- runs ----------------------------------------------------------------------
+    def orchestrator(self) -> Orchestrator:
+        if self._orchestrator is None:
+            from .cgroups import CgroupUnavailable
+            from .cgroups import Session as CgroupSession
+
+            try:
+                self._cg = CgroupSession()
+            except (CgroupUnavailable, OSError) as exc:
+                self._cg, self._cg_reason = None, f"cgroups unavailable: {exc}"
+            self._orchestrator = Orchestrator(self._cg, cgroup_reason=self._cg_reason)
+        return self._orchestrator
+
+    @contextlib.contextmanager
+    def _file_lock(self, path: Path) -> Iterator[None]:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with open(path, "w") as fh:
+            fcntl.flock(fh, fcntl.LOCK_EX)
+            try:
+                yield
+            finally:
+                fcntl.flock(fh, fcntl.LOCK_UN)
+
+    def run_lock(self) -> contextlib.AbstractContextManager[None]:
+        """Runs on one host never overlap (they would measure each other) unless cores are partitioned."""
+        if self.settings["cpusets"] and self.worker_id is not None:
+            return contextlib.nullcontext()
+        return self._file_lock(self.cache_dir / "run.lock")
+
+    def skip_reason(self, point: MatrixPoint) -> str | None:
+        try:
+            cls = load_adapter(point.system)
+        except (ValueError, ImportError, AttributeError, TypeError) as exc:
+            return f"SLAM system {point.system!r} cannot be loaded: {exc}"
+        missing = cls.missing()
+        if missing:
+            return f"{point.system}: {missing}"
+        handle = self.dataset(*point.dataset)
+        sensor = self.sensor_for(point, handle)
+        if sensor not in cls.sensors:
+            return f"{point.system} has no {sensor} mode (it has {', '.join(cls.sensors)})"
+        reason = handle.sequence.supports(sensor)
+        if reason:
+            return reason
+        needs_cgroups = any(k in p.caps for p in point.scenario.phases
+                            for k in ("cpu", "memory_mb", "disk_read_mbps", "disk_write_mbps"))
+        needs_cgroups |= any(p.workloads for p in point.scenario.phases)
+        self.orchestrator()
+        if needs_cgroups and self._cg is None:
+            return f"this constraint needs cgroups, and {self._cg_reason}"
+        return None
+
+    def sensor_for(self, point: MatrixPoint, handle: DatasetHandle) -> str:
+        return point.resolved_sensor
+
+    def setting(self, point: MatrixPoint, name: str) -> Any:
+        """Marker > command line > environment > ini > default."""
+        return point.override(name.replace("-", "_"), self.settings[name])
+
+    def run_cell(self, point: MatrixPoint, nodeid: str, labels: dict[str, Any] | None = None) -> Cell:
+        handle = self.dataset(*point.dataset)
+        sensor = self.sensor_for(point, handle)
+        adapter = load_adapter(point.system)()
+        frames = handle.sequence.select(self.setting(point, "first-frame"), self.setting(point, "frames"))
+        options = adapter.prepare(handle.sequence, frames, sensor, self.cache_dir)
+        repeats = int(self.setting(point, "repeats"))
+        deadline = DeadlineSpec(
+            enabled=point.scenario.deadline,
+            rate_hz=self.setting(point, "rate") or handle.sequence.calibration().rate_hz,
+            capacity=int(self.setting(point, "capacity")), policy=self.setting(point, "policy"),
+            warmup=int(self.setting(point, "warmup")),
+        )
+        ctx = RunContext(sequence=handle.sequence, frames=frames, align=alignment_for(sensor),
+                         max_diff=float(self.setting(point, "t-max-diff")))
+        orch = self.orchestrator()
+        cell_dir = self.results_dir / "runs" / point.id
+        n = 1
+        while cell_dir.exists():  # the same setting again (a search, another experiment): keep both
+            n += 1
+            cell_dir = self.results_dir / "runs" / f"{point.id}~{n}"
+        runs: list[RunResult] = []
+        for k in range(repeats):
+            run_id = f"{os.getpid()}-{int(time.time() * 1000) % 10**9}-{k + 1}"
+            spec = RunSpec(
+                run_id=run_id,
+                system=SystemSpec(name=point.system, sensor=sensor, options=options),
+                dataset=DatasetSpec(kind=handle.kind, path=handle.path, first=frames[0].index, count=len(frames),
+                                    preload=bool(self.setting(point, "preload"))),
+                deadline=deadline, out_dir=str(cell_dir / f"r{k + 1}"),
+                phases=point.scenario.resolve(len(frames)),
+                timeout_s=float(self.setting(point, "timeout")),
+                telemetry_interval_s=float(self.setting(point, "telemetry-interval")),
+                labels={"cell": point.id, "repeat": k + 1, "column": point.scenario.name,
+                        "experiment": point.experiment, "nodeid": nodeid},
+            )
+            with self.run_lock():
+                runs.append(orch.execute(spec, ctx))
+        cell = Cell(key=point.id, system=point.system,
+                    dataset=handle.name, column=point.scenario.name, runs=runs,
+                    labels={"experiment": point.experiment, "column_index": point.column, "sensor": sensor,
+                            "caps": point.scenario.caps, "nodeid": nodeid, "deadline": point.scenario.deadline,
+                            "cap_binding": runs[0].cap_binding if runs else {}})
+        cell.labels.update(labels or {})
+        self.cells.append(cell)
+        self._write_cell(cell)
+        return cell
+
+    def _write_cell(self, cell: Cell) -> None:
+        folder = self.results_dir / "cells"
+        folder.mkdir(parents=True, exist_ok=True)
+        data = cell.to_dict()
+        data["run_results"] = [r.to_dict() for r in cell.runs]
+        (folder / f"{cell.uid}.json").write_text(json.dumps(data, indent=2, sort_keys=True))
+
+    def run_point(self, point: MatrixPoint, node: Any, record: bool = True,
+                  labels: dict[str, Any] | None = None) -> Cell:
+        """Skip with the reason when the host or the system cannot give this point; else run it."""
+        reason = self.skip_reason(point)
+        if reason:
+            pytest.skip(reason)
+        cell = self.run_cell(point, node.nodeid, labels)
+        if self._baseline is not None:
+            from . import baseline
+
+            cmp = baseline.compare(cell, self._baseline.get(cell.uid), self.settings["tolerance"])
+            cell.labels["comparison"] = cmp.to_dict()
+            self._write_cell(cell)
+            if record:
+                node._slamsqueeze_comparison = cmp
+        if record:
+            self.record(node, cell)
+            node._slamsqueeze_cell = cell
+        invalid = [r for r in cell.runs if not r.valid]
+        if invalid:
+            pytest.fail(f"{cell.key}: the constraint was not in force, so the run measures nothing: "
+                        f"{invalid[0].invalid_reason}", pytrace=False)
+        return cell
+
+    def record(self, node: Any, cell: Cell) -> None:
+        """Every metric as a JUnit property (``slam.*``), so CI dashboards can chart them."""
+        for name, value in junit_properties(cell).items():
+            node.user_properties.append((name, value))
+
+    # -- end of session --------------------------------------------------------------
+    def start_controller(self, config: pytest.Config) -> None:
+        """Remove what a killed earlier session left behind, and put host facts into JUnit."""
+        try:
+            from .cgroups import CgroupUnavailable, remove_stale
+
+            self.messages += remove_stale()
+        except (CgroupUnavailable, OSError) as exc:
+            self.messages.append(f"no stale-cgroup check: {exc}")
+        try:
+            from _pytest.junitxml import xml_key
+        except ImportError:
+            return
+        xml = config.stash.get(xml_key, None)
+        if xml is not None:
+            for name, value in self.host_facts().items():
+                xml.add_global_property(name, value)
+
+    def report_header(self) -> list[str]:
+        datasets = ", ".join(f"{k}:{p}" for k, p in self.datasets())
+        return [f"slamsqueeze: datasets {datasets}; repeats {self.settings['repeats']}; results {self.results_dir}"]
+
+    def terminal_summary(self, tr: Any) -> None:
+        if not self.is_controller:
+            return
+        for message in self.messages:
+            tr.write_line(f"slamsqueeze: {message}" if not message.startswith("slamsqueeze") else message)
+        if not (self.results_dir / "cells").is_dir():
+            return
+        from . import report
+
+        written = report.write_all(self.results_dir)
+        tr.section("slamsqueeze results")
+        cells = report.load_cells(self.results_dir)
+        for table in report.tables(cells):
+            tr.write_line(report.render_text(table))
+            tr.write_line("")
+        phases = report.phase_table(cells)
+        if phases:
+            tr.write_line(phases)
+            tr.write_line("")
+        self._summarise_comparisons(tr)
+        tr.write_line(f"results: {self.results_dir} ({len(written)} report files)")
+
+    def _summarise_comparisons(self, tr: Any) -> None:
+        from . import report
+
+        cells = [c for c in report.load_cells(self.results_dir) if c.get("labels", {}).get("comparison")]
+        if self.settings["compare"] and cells:
+            tr.write_line(f"comparison with baseline {self.settings['compare']!r} "
+                          f"(tolerance {self.settings['tolerance']}):")
+            for c in sorted(cells, key=lambda c: c["key"]):
+                cmp = c["labels"]["comparison"]
+                verdict = "REGRESSED " + ", ".join(cmp["regressions"]) if cmp["regressions"] else "ok"
+                tr.write_line(f"  {c['key']}: {verdict}")
+                for line in cmp["lines"]:
+                    tr.write_line(f"    {line.strip()}")
+        if self.settings["save"]:
+            from . import baseline
+
+            path = baseline.save(report.load_cells(self.results_dir), self.baseline_dir, self.settings["save"])
+            tr.write_line(f"saved baseline {self.settings['save']!r}: {path}")
+
+    def host_facts(self) -> dict[str, str]:
+        from .caps import available_cores
+
+        return {
+            "slam.host": platform.node(),
+            "slam.host_cores": str(available_cores()),
+            "slam.host_memory_gib": f"{os.sysconf('SC_PAGE_SIZE') * os.sysconf('SC_PHYS_PAGES') / 2**30:.1f}",
+            "slam.kernel": platform.release(),
+            "slam.python": platform.python_version(),
+        }
+
+    def close(self) -> None:
+        if self._cg is not None:
+            self._cg.close()
+            self._cg = None
+
+
+def _prop(value: Any) -> str:
+    if value is None:
+        return ""
+    if isinstance(value, float):
+        return f"{value:.6g}"
+    return str(value)
+
+
+def junit_properties(cell: Cell) -> dict[str, str]:
+    caps = cell.labels.get("caps", {})
+    first = cell.runs[0] if cell.runs else None
+    props: dict[str, Any] = {
+        "slam.outcome": cell.outcome,
+        "slam.failure": cell.failure,
+        "slam.frame_loss_pct": cell.frame_loss_pct,
+        "slam.poses": cell.poses,
+        "slam.ate_m": cell.ate_m,
+        "slam.spe_m": cell.spe_m,
+        "slam.cpu_mean_cores": cell.cpu_mean_cores,
+        "slam.cap_cores": caps.get("cpu"),
+        "slam.cap_binding": all((cell.labels.get("cap_binding") or {}).values()) if caps.get("cpu") else None,
+        "slam.repeats": len(cell.runs),
+        "slam.runs_succeeded": len(cell.succeeded_runs),
+        "slam.system": cell.system,
+        "slam.dataset": cell.dataset,
+        "slam.column": cell.column,
+        "slam.deadline": cell.labels.get("deadline"),
+        "slam.cpu_peak_cores": cell.telemetry_peak("slam", "cpu_peak_cores_1s"),
+        "slam.throttled_s": cell.telemetry_mean("slam", "throttled_s"),
+        "slam.mem_mean_mb": cell.telemetry_mean("slam", "mem_mean_mb"),
+        "slam.mem_peak_mb": cell.telemetry_peak("slam", "mem_peak_mb"),
+        "slam.read_mb": cell.telemetry_mean("slam", "read_mb"),
+        "slam.gpu_mem_peak_mb": cell.telemetry_peak("slam", "gpu_mem_peak_mb"),
+        "slam.vocabulary": (first.system_info.get("vocabulary_source") if first else None),
+        "slam.artifacts": str(cell.folder) if cell.folder else None,
+    }
+    for key in ("memory_mb", "disk_read_mbps", "disk_write_mbps", "gpu_memory_mb", "gpu_sm_pct"):
+        if key in caps:
+            props[f"slam.cap_{key}"] = caps[key]
+    return {k: _prop(v) for k, v in props.items()}

@@ -1,0 +1,89 @@
+"""Nothing is left behind: not after Ctrl-C, not after kill -9 of pytest (the next session cleans up)."""
+
+from __future__ import annotations
+
+import glob
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import psutil
+import pytest
+
+pytest.importorskip("pyorbslam3", reason="pyorbslam3 is not installed")
+cgroups = pytest.importorskip("pytest_slamsqueeze.cgroups")
+
+TEST_FILE = """
+import pytest
+
+@pytest.mark.slam(system="orbslam3")
+@pytest.mark.squeeze(cpu=0.5, repeats=1)
+def test_long(slam_run):
+    pass
+"""
+
+
+def session_dirs(pid: int) -> list[str]:
+    """Every cgroup dir of the session owned by ``pid``, in every hierarchy."""
+    return [d for d in glob.glob(f"/sys/fs/cgroup/**/slamsqueeze/s{pid}-*", recursive=True) if os.path.isdir(d)]
+
+
+def runners(results: Path) -> list[psutil.Process]:
+    found = []
+    for p in psutil.process_iter(["cmdline"]):
+        cmd = " ".join(p.info["cmdline"] or [])
+        if "pytest_slamsqueeze.runner" in cmd and str(results) in cmd:
+            found.append(p)
+    return found
+
+
+def start_session(tmp_path: Path, shared_data: Path) -> tuple[subprocess.Popen, Path]:
+    try:
+        cgroups.detect()
+    except cgroups.CgroupUnavailable as exc:
+        pytest.skip(f"cgroups unavailable: {exc}")
+    (tmp_path / "test_long.py").write_text(textwrap.dedent(TEST_FILE))
+    results = tmp_path / "results"
+    tum = shared_data / "tum" / "rgbd_dataset_freiburg1_rpy"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "pytest", str(tmp_path / "test_long.py"), f"--squeeze-dataset=tum:{tum}",
+         f"--squeeze-results={results}", "-p", "no:cacheprovider", "-q"],
+        cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+    )
+    deadline = time.monotonic() + 120
+    while not any(results.glob("runs/*/r1/events.csv")):  # the runner is up and tracking
+        assert proc.poll() is None, proc.stdout.read()
+        assert time.monotonic() < deadline, "the run never started"
+        time.sleep(0.1)
+    assert runners(results), "no runner process found"
+    assert session_dirs(proc.pid), "no cgroup of the session found"
+    return proc, results
+
+
+def test_ctrl_c_stops_the_runner_and_removes_every_cgroup(tmp_path, shared_data):
+    proc, results = start_session(tmp_path, shared_data)
+    proc.send_signal(signal.SIGINT)
+    out, _ = proc.communicate(timeout=60)
+    assert proc.returncode != 0
+    assert not runners(results), "a runner survived Ctrl-C"
+    assert not session_dirs(proc.pid), f"cgroups survived Ctrl-C: {session_dirs(proc.pid)}"
+    assert "KeyboardInterrupt" in out or "Interrupted" in out
+
+
+def test_after_kill_9_the_next_session_removes_the_leftovers_and_says_so(tmp_path, shared_data):
+    proc, results = start_session(tmp_path, shared_data)
+    proc.kill()
+    proc.wait(timeout=10)
+    assert runners(results), "the runner should outlive a kill -9 of pytest (it has its own session)"
+    assert session_dirs(proc.pid)
+    follow = subprocess.run(
+        [sys.executable, "-m", "pytest", "--collect-only", "-q", "-p", "no:cacheprovider", str(tmp_path / "none")],
+        cwd=tmp_path, capture_output=True, text=True, timeout=120,
+    )
+    assert f"removed stale session s{proc.pid}-" in follow.stdout, follow.stdout
+    assert not runners(results), "the stale runner was not killed"
+    assert not session_dirs(proc.pid), "the stale cgroups were not removed"
