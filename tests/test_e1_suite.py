@@ -1,0 +1,48 @@
+"""The E1 suite end to end on the shared TUM recording: six columns, JUnit properties, the table."""
+
+from __future__ import annotations
+
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import pytest
+
+pytest_plugins = ["pytester"]
+pytest.importorskip("pyorbslam3", reason="pyorbslam3 is not installed")
+REPO = Path(__file__).resolve().parents[1]
+PROPS = ("slam.outcome", "slam.frame_loss_pct", "slam.poses", "slam.ate_m", "slam.spe_m", "slam.cpu_mean_cores",
+         "slam.cap_cores")
+
+
+def test_e1_on_tum_writes_properties_and_prints_the_table(pytester, shared_data, tmp_path):
+    tum = shared_data / "tum" / "rgbd_dataset_freiburg1_rpy"
+    xml = tmp_path / "e1.xml"
+    result = pytester.runpytest_subprocess(
+        str(REPO / "suites" / "e1_cpu.py"), "--squeeze-dataset", f"tum:{tum}", "--squeeze-repeats", "1",
+        "--squeeze-frames", "90", f"--junitxml={xml}", f"--squeeze-results={tmp_path / 'results'}",
+        "-p", "no:cacheprovider", timeout=900,
+    )
+    result.assert_outcomes(passed=6)
+    out = result.stdout.str()
+    assert "E1 on tum:rgbd_dataset_freiburg1_rpy" in out
+    for column in ("no deadline", "deadline", "4 cores", "2 cores", "1 core", "0.5 cores"):
+        assert column in out
+    cases = ET.parse(xml).getroot().iter("testcase")
+    by_id = {}
+    for case in cases:
+        props = {p.get("name"): p.get("value") for p in case.iter("property")}
+        by_id[case.get("name")] = props
+        for name in PROPS:
+            assert name in props, f"{case.get('name')} lacks {name}"
+        assert props["slam.outcome"] in ("succeeded", "failed")
+        if props["slam.outcome"] == "failed":
+            assert props["slam.failure"]
+    assert set(by_id) == {f"test_e1[orbslam3-rgbd-tum-{c}]" for c in
+                          ("no-deadline", "deadline", "cpu4", "cpu2", "cpu1", "cpu0.5")}
+    free = by_id["test_e1[orbslam3-rgbd-tum-no-deadline]"]
+    assert float(free["slam.frame_loss_pct"]) == 0 and float(free["slam.poses"]) == 90
+    half = by_id["test_e1[orbslam3-rgbd-tum-cpu0.5]"]
+    assert float(half["slam.cpu_mean_cores"]) <= 0.525
+    assert float(half["slam.frame_loss_pct"]) > float(free["slam.frame_loss_pct"])
+    tables = list((tmp_path / "results" / "tables").glob("E1-*"))
+    assert {p.suffix for p in tables} == {".md", ".csv", ".tex"}
