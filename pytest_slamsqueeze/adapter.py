@@ -38,8 +38,10 @@ class TrackOutput:
 class SystemAdapter:
     name: ClassVar[str] = ""
     sensors: ClassVar[tuple[str, ...]] = ()
-    #: alignment for ATE/SPE by sensor: Sim(3) for monocular, SE(3) otherwise
+    #: the system computes on a GPU (GPU caps and GPU workloads concern it)
     uses_gpu: ClassVar[bool] = False
+    #: PyTorch-based: without HAMi-core its GPU memory can be capped through PyTorch's allocator
+    torch_based: ClassVar[bool] = False
 
     # -- pytest process ----------------------------------------------------
     @classmethod

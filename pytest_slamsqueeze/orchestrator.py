@@ -13,12 +13,12 @@ from __future__ import annotations
 
 import signal
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 from . import metrics
-from .caps import CapNotApplied, CapSet, CapUnavailable, binding, compete_as_tasks, oom_kills
+from .caps import CapNotApplied, CapSet, CapUnavailable, binding, compete_as_tasks, oom_kills, pin_cpus
 from .cgroups import CgroupError, Group
 from .cgroups import Session as CgroupSession
 from .datasets.base import FrameRef, Sequence
@@ -38,7 +38,7 @@ class RunContext:
     frames: list[FrameRef]
     align: str = "se3"
     max_diff: float = 0.01
-    gpu_env: dict[str, str] = field(default_factory=dict)
+    gpu_env_for: Callable[[Path], dict[str, str]] | None = None  # HAMi-core / torch fallback, per run folder
 
 
 class Progress:
@@ -82,11 +82,14 @@ class Progress:
 class Workloads:
     """The run's workloads by name, each in its own cgroup, started/stopped/paused per phase."""
 
-    def __init__(self, cg: CgroupSession | None, run_id: str, ctx: WorkloadContext, sampler_add: Any) -> None:
+    def __init__(self, cg: CgroupSession | None, run_id: str, ctx: WorkloadContext, sampler_add: Any,
+                 cpus: list[int] | None = None) -> None:
         self.cg = cg
+        self.cpus = cpus
         self.run_id = run_id
         self.ctx = ctx
         self.active: dict[str, Workload] = {}
+        self.finished: list[Workload] = []
         self.groups: dict[str, Group] = {}
         self.paused: set[str] = set()
         self._sampler_add = sampler_add
@@ -127,6 +130,8 @@ class Workloads:
         group = self.cg.group(f"w-{self.run_id}-{name}")
         self.groups[name] = group
         compete_as_tasks(group, int(spec.get("workers", 1)))
+        if self.cpus:
+            pin_cpus(group, self.cpus)
         workload = create(spec, name, self.ctx)
         workload.start(group.preexec())
         self.active[name] = workload
@@ -141,12 +146,21 @@ class Workloads:
             self.paused.discard(name)
         if workload is not None:
             workload.stop()
+            self.finished.append(workload)
             self.log.append({"t": time.monotonic(), "workload": name, "action": "stop"})
         if group is not None:
             group.kill_all()
 
     def info(self) -> dict[str, Any]:
-        return {name: w.info() for name, w in self.active.items()}
+        """What each workload reported; one stopped and restarted within a run appears as name#2."""
+        out: dict[str, Any] = {}
+        for w in self.finished + list(self.active.values()):
+            key, n = w.name, 1
+            while key in out:
+                n += 1
+                key = f"{w.name}#{n}"
+            out[key] = w.info()
+        return out
 
     def close(self) -> None:
         for name in list(self.active):
@@ -162,12 +176,15 @@ class Workloads:
 
 
 class Orchestrator:
+    """Runs specs; ``cpus`` confines every group of every run to those cores (xdist partitions)."""
+
     def __init__(self, cgroups: CgroupSession | None, runtime: Runtime | None = None,
-                 poll_s: float = 0.005, cgroup_reason: str | None = None) -> None:
+                 poll_s: float = 0.005, cgroup_reason: str | None = None, cpus: list[int] | None = None) -> None:
         self.cg = cgroups
         self.runtime = runtime or LocalRuntime()
         self.poll_s = poll_s
         self.cgroup_reason = cgroup_reason
+        self.cpus = cpus
 
     def execute(self, spec: RunSpec, ctx: RunContext) -> RunResult:
         out = Path(spec.out_dir)
@@ -177,7 +194,10 @@ class Orchestrator:
                            dataset=f"{spec.dataset.kind}:{spec.dataset.path}", labels=dict(spec.labels),
                            selected=len(ctx.frames))
         result.caps = dict(spec.phases[0].caps)
-        result.cap_binding = {"cpu": binding(spec.phases[0].caps["cpu"])} if "cpu" in spec.phases[0].caps else {}
+        cpu_cap = spec.phases[0].caps.get("cpu")
+        result.cap_binding = {"cpu": binding(cpu_cap, len(self.cpus) if self.cpus else None)} if cpu_cap else {}
+        if self.cpus:
+            result.labels["cpus"] = list(self.cpus)
         group: Group | None = None
         capset: CapSet | None = None
         workloads: Workloads | None = None
@@ -190,6 +210,8 @@ class Orchestrator:
         try:
             if self.cg is not None:
                 group = self.cg.group(f"r-{spec.run_id}")
+                if self.cpus:
+                    pin_cpus(group, self.cpus)
                 capset = CapSet(group, disk_path=spec.dataset.path)
             elif any(k in p.caps for p in spec.phases for k in ("cpu", "memory_mb", "disk_read_mbps", "disk_write_mbps")):
                 raise CapUnavailable(self.cgroup_reason or "cgroups are not available on this host")
@@ -199,10 +221,11 @@ class Orchestrator:
                               pids=lambda name: self._pids(name, group, workloads), gpu=GpuProbe())
             wctx = WorkloadContext(out_dir=out, dataset_kind=spec.dataset.kind, dataset_path=spec.dataset.path,
                                    first=spec.dataset.first, count=spec.dataset.count)
-            workloads = Workloads(self.cg, spec.run_id, wctx, sampler.add)
+            workloads = Workloads(self.cg, spec.run_id, wctx, sampler.add, cpus=self.cpus)
             workloads.apply(spec.phases[0], None)
             env = dict(spec.env)
-            env.update(ctx.gpu_env)
+            if ctx.gpu_env_for is not None:
+                env.update(ctx.gpu_env_for(out))
             handle = self.runtime.start(spec_path, out, env, group.preexec() if group is not None else None)
             sampler.add("slam", group if group is not None else ProcessTree(handle.pid))
             sampler.start()
@@ -244,9 +267,9 @@ class Orchestrator:
                 sampler.stop()
                 result.telemetry["sampler_overhead_s"] = sampler.overhead_s
             if workloads is not None:
+                workloads.close()
                 result.telemetry["workload_info"] = workloads.info()
                 result.telemetry["workload_log"] = workloads.log
-                workloads.close()
             if group is not None:
                 try:
                     oom = oom_kills(group)

@@ -79,6 +79,13 @@ def pytest_sessionstart(session: pytest.Session) -> None:
     s.start_controller(session.config)
 
 
+@pytest.hookimpl(tryfirst=True)
+def pytest_sessionfinish(session: pytest.Session) -> None:
+    s = _session(session.config)
+    if s.is_controller:
+        s.junit_suite_properties(session.config)  # before junitxml writes the file
+
+
 def pytest_report_header(config: pytest.Config) -> list[str]:
     return _session(config).report_header()
 

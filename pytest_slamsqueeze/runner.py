@@ -83,6 +83,10 @@ def run(spec: RunSpec) -> int:
     poses = open(out / "poses_live.txt", "a", buffering=1, encoding="utf-8")
     code = 0
     try:
+        if "SLAMSQUEEZE_TORCH_MEMORY_FRACTION" in os.environ:  # a GPU memory cap without HAMi-core
+            from .gpu import apply_torch_fallback
+
+            status["gpu_cap"] = apply_torch_fallback()
         sequence = open_dataset(spec.dataset.kind, spec.dataset.path)
         frames = sequence.select(spec.dataset.first, spec.dataset.count)
         sensor = spec.system.sensor

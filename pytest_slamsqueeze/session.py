@@ -69,6 +69,7 @@ class SqueezeSession:
         self._cg: Any = None
         self._cg_reason: str | None = None
         self._orchestrator: Orchestrator | None = None
+        self._gpu_support: Any = None
         self.cells: list[Cell] = []
         self.messages: list[str] = []
         self._check_systems()
@@ -159,8 +160,20 @@ class SqueezeSession:
                 self._cg = CgroupSession()
             except (CgroupUnavailable, OSError) as exc:
                 self._cg, self._cg_reason = None, f"cgroups unavailable: {exc}"
-            self._orchestrator = Orchestrator(self._cg, cgroup_reason=self._cg_reason)
+            self._orchestrator = Orchestrator(self._cg, cgroup_reason=self._cg_reason, cpus=self.worker_cpus())
         return self._orchestrator
+
+    def worker_cpus(self) -> list[int] | None:
+        """With --squeeze-cpusets under xdist: this worker's own cores."""
+        if not (self.settings["cpusets"] and self.worker_id is not None):
+            return None
+        from .caps import partition_cpus
+
+        index = int(self.worker_id.lstrip("gw") or 0)
+        try:
+            return partition_cpus(sorted(os.sched_getaffinity(0)), self.worker_count, index)
+        except ValueError as exc:
+            raise pytest.UsageError(f"--squeeze-cpusets: {exc}") from None
 
     @contextlib.contextmanager
     def _file_lock(self, path: Path) -> Iterator[None]:
@@ -199,7 +212,72 @@ class SqueezeSession:
         self.orchestrator()
         if needs_cgroups and self._cg is None:
             return f"this constraint needs cgroups, and {self._cg_reason}"
+        return self._gpu_reason(point, cls) or self._workload_reason(point, handle)
+
+    def gpu_support(self) -> Any:
+        if self._gpu_support is None:
+            from .gpu import GpuCapSupport
+
+            self._gpu_support = GpuCapSupport.detect()
+        return self._gpu_support
+
+    def _gpu_caps(self, point: MatrixPoint) -> dict[str, float]:
+        from .gpu import gpu_caps
+
+        per_phase = [gpu_caps(p.caps) for p in point.scenario.phases]
+        if any(c != per_phase[0] for c in per_phase):
+            pytest.fail(f"{point.id}: GPU caps cannot change between phases (HAMi-core reads them when the "
+                        f"system starts); found {per_phase}", pytrace=False)
+        return per_phase[0] if per_phase else {}
+
+    def _gpu_applies(self, point: MatrixPoint, cls: Any) -> bool:
+        """A GPU cap on a system that uses no GPU, on a host without one, caps nothing: it does not apply."""
+        return bool(self._gpu_caps(point)) and (cls.uses_gpu or self.gpu_support().available)
+
+    def _gpu_reason(self, point: MatrixPoint, cls: Any) -> str | None:
+        if not self._gpu_applies(point, cls):
+            return None
+        from .gpu import GpuCapError
+
+        try:
+            return self.gpu_support().reason_for(self._gpu_caps(point), self.settings["hami-lib"],
+                                                 torch_fallback=cls.torch_based)
+        except GpuCapError as exc:
+            pytest.fail(f"{point.id}: {exc}", pytrace=False)
+
+    def _workload_reason(self, point: MatrixPoint, handle: DatasetHandle) -> str | None:
+        """A workload this host cannot run (no GPU, no stress-ng, no SAM 3) skips; a bad spec fails."""
+        import tempfile
+
+        from .workloads import WorkloadContext, WorkloadError, create
+        from .workloads.process import SpecError
+
+        with tempfile.TemporaryDirectory() as tmp:
+            ctx = WorkloadContext(out_dir=Path(tmp), dataset_kind=handle.kind, dataset_path=handle.path)
+            for phase in point.scenario.phases:
+                for k, spec in enumerate(phase.workloads):
+                    try:
+                        create(spec, f"check-{k}", ctx)
+                    except SpecError as exc:
+                        pytest.fail(f"{point.id}: {exc}", pytrace=False)
+                    except WorkloadError as exc:
+                        return str(exc)
         return None
+
+    def gpu_env_for(self, point: MatrixPoint, cls: Any) -> tuple[Any, str | None]:
+        """The runner's GPU environment (per run folder) and how GPU caps are enforced, or why not."""
+        caps = self._gpu_caps(point)
+        if not caps:
+            return None, None
+        if not self._gpu_applies(point, cls):
+            return None, f"not applied: {point.system} uses no GPU and this host has none ({self.gpu_support().reason})"
+        from .gpu import hami_env, torch_fallback_env
+
+        mode = self.gpu_support().mode(caps, self.settings["hami-lib"], torch_fallback=cls.torch_based)
+        lib = self.settings["hami-lib"]
+        if mode == "hami":
+            return (lambda run_dir: hami_env(caps, lib, run_dir)), "hami-core"
+        return (lambda run_dir: torch_fallback_env(caps, run_dir=run_dir)), "torch fallback"
 
     def sensor_for(self, point: MatrixPoint, handle: DatasetHandle) -> str:
         return point.resolved_sensor
@@ -221,8 +299,10 @@ class SqueezeSession:
             capacity=int(self.setting(point, "capacity")), policy=self.setting(point, "policy"),
             warmup=int(self.setting(point, "warmup")),
         )
+        cls = type(adapter)
+        gpu_env, gpu_mode = self.gpu_env_for(point, cls)
         ctx = RunContext(sequence=handle.sequence, frames=frames, align=alignment_for(sensor),
-                         max_diff=float(self.setting(point, "t-max-diff")))
+                         max_diff=float(self.setting(point, "t-max-diff")), gpu_env_for=gpu_env)
         orch = self.orchestrator()
         cell_dir = self.results_dir / "runs" / point.id
         n = 1
@@ -251,6 +331,8 @@ class SqueezeSession:
                     labels={"experiment": point.experiment, "column_index": point.column, "sensor": sensor,
                             "caps": point.scenario.caps, "nodeid": nodeid, "deadline": point.scenario.deadline,
                             "cap_binding": runs[0].cap_binding if runs else {}})
+        if gpu_mode:
+            cell.labels["gpu_caps"] = gpu_mode
         cell.labels.update(labels or {})
         self.cells.append(cell)
         self._write_cell(cell)
@@ -309,6 +391,27 @@ class SqueezeSession:
         if xml is not None:
             for name, value in self.host_facts().items():
                 xml.add_global_property(name, value)
+
+    def junit_suite_properties(self, config: pytest.Config) -> None:
+        """xunit2 allows properties only on the test suite: put each cell's there, named by test id."""
+        try:
+            from _pytest.junitxml import xml_key
+        except ImportError:
+            return
+        xml = config.stash.get(xml_key, None)
+        if xml is None or getattr(xml, "family", "xunit1") != "xunit2" or not (self.results_dir / "cells").is_dir():
+            return
+        from . import report
+
+        for data in report.load_cells(self.results_dir):
+            nodeid = data.get("labels", {}).get("nodeid")
+            if not nodeid or data.get("labels", {}).get("experiment", "").endswith(("-search", "-reference")):
+                continue
+            runs = [RunResult.from_dict(r) for r in data.get("run_results", [])]
+            cell = Cell(key=data["key"], system=data["system"], dataset=data["dataset"], column=data["column"],
+                        runs=runs, labels=data.get("labels", {}))
+            for name, value in junit_properties(cell).items():
+                xml.add_global_property(f"{nodeid}|{name}", value)
 
     def report_header(self) -> list[str]:
         datasets = ", ".join(f"{k}:{p}" for k, p in self.datasets())
@@ -411,4 +514,17 @@ def junit_properties(cell: Cell) -> dict[str, str]:
     for key in ("memory_mb", "disk_read_mbps", "disk_write_mbps", "gpu_memory_mb", "gpu_sm_pct"):
         if key in caps:
             props[f"slam.cap_{key}"] = caps[key]
+    if cell.labels.get("gpu_caps"):
+        props["slam.gpu_caps"] = cell.labels["gpu_caps"]
+    for name in sorted({n for r in cell.runs for n in r.telemetry.get("workload_info", {})}):
+        group = name.split("#")[0]
+        props[f"slam.workload.{name}.cpu_mean_cores"] = cell.telemetry_mean(group, "cpu_mean_cores")
+        for key in ("busy_share", "frames_processed", "mean_ms_per_frame", "state"):
+            values = [r.telemetry["workload_info"][name].get(key) for r in cell.runs
+                      if name in r.telemetry.get("workload_info", {})]
+            values = [v for v in values if v is not None]
+            if values:
+                props[f"slam.workload.{name}.{key}"] = (sum(values) / len(values)
+                                                        if all(isinstance(v, (int, float)) for v in values)
+                                                        else values[0])
     return {k: _prop(v) for k, v in props.items()}

@@ -20,4 +20,4 @@ COLUMNS.append({"label": "8192 duty 0.95", "workload": squeezegpu(0.95, 8192)})
 def test_e3(slam_run):
     for run in slam_run.runs:
         busy = [w.get("busy_share") for w in run.telemetry.get("workload_info", {}).values()]
-        assert busy, f"{run.run_id}: SqueezeGPU reported nothing"
+        assert busy and all(b is not None for b in busy), f"{run.run_id}: SqueezeGPU reported nothing"

@@ -19,4 +19,4 @@ COLUMNS = [
 def test_e4(slam_run):
     for run in slam_run.runs:
         info = list(run.telemetry.get("workload_info", {}).values())
-        assert info and info[0].get("frames", 0) > 0, f"{run.run_id}: the co-tenant processed no frames"
+        assert info and info[0].get("frames_processed", 0) > 0, f"{run.run_id}: the co-tenant processed no frames"
