@@ -11,6 +11,7 @@ Ctrl-C included, goes through the same ``finally``.
 
 from __future__ import annotations
 
+import os
 import signal
 import time
 from dataclasses import dataclass
@@ -223,6 +224,8 @@ class Orchestrator:
                                    first=spec.dataset.first, count=spec.dataset.count)
             workloads = Workloads(self.cg, spec.run_id, wctx, sampler.add, cpus=self.cpus)
             workloads.apply(spec.phases[0], None)
+            if any("disk_read_mbps" in p.caps for p in spec.phases) and not spec.dataset.preload:
+                evict_from_page_cache(ctx.frames)
             env = dict(spec.env)
             if ctx.gpu_env_for is not None:
                 env.update(ctx.gpu_env_for(out))
@@ -349,6 +352,24 @@ class Orchestrator:
         result.phases = _phase_stats(spec, transitions, ev, len(stamps))
         result.artifacts = {p.stem if p.suffix != ".png" else p.name: str(p) for p in sorted(out.iterdir()) if p.is_file()}
         _classify(result, status, timed_out, oom, spec)
+
+
+def evict_from_page_cache(frames: list[FrameRef]) -> None:
+    """Drop the selection's images from the page cache, so a read cap meets real disk reads.
+
+    A frame read by an earlier run would otherwise come from memory, which no
+    ``io.max`` / ``blkio.throttle`` limit can slow down.
+    """
+    for frame in frames:
+        for path in frame.paths.values():
+            try:
+                fd = os.open(path, os.O_RDONLY)
+            except OSError:
+                continue
+            try:
+                os.posix_fadvise(fd, 0, 0, os.POSIX_FADV_DONTNEED)
+            finally:
+                os.close(fd)
 
 
 def _cgroup_caps(caps: dict[str, float]) -> dict[str, float]:

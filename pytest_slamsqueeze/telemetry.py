@@ -197,6 +197,18 @@ class GpuProbe:
         return util, mem
 
 
+def _view(group: Any) -> Any:
+    """A cgroup read through kept-open descriptors; anything else as it is."""
+    view = getattr(group, "sampling_view", None)
+    return view() if view is not None else group
+
+
+def _close_view(group: Any) -> None:
+    close = getattr(group, "close_view", None)
+    if close is not None:
+        close()
+
+
 class Sampler:
     """Samples every group at a fixed interval on a background thread and streams a CSV."""
 
@@ -204,7 +216,7 @@ class Sampler:
                  pids: Callable[[str], set[int]] | None = None, gpu: GpuProbe | None = None) -> None:
         if not interval_s > 0:
             raise ValueError(f"telemetry interval must be > 0 s, got {interval_s}")
-        self.groups = dict(groups)
+        self.groups = {name: _view(g) for name, g in groups.items()}
         self.interval_s = interval_s
         self.series: dict[str, Series] = {name: Series() for name in self.groups}
         self._pids = pids
@@ -219,12 +231,13 @@ class Sampler:
 
     def add(self, name: str, group: Readable) -> None:
         with self._lock:
-            self.groups[name] = group
+            self.groups[name] = _view(group)
             self.series.setdefault(name, Series())
 
     def remove(self, name: str) -> None:
         with self._lock:
-            self.groups.pop(name, None)
+            group = self.groups.pop(name, None)
+        _close_view(group)
 
     def start(self) -> "Sampler":
         self._thread.start()
@@ -262,7 +275,7 @@ class Sampler:
             if delay < 0:  # fell behind (a loaded host): skip, do not burst
                 next_t = time.monotonic()
                 delay = 0
-            self._stop.wait(delay)
+            time.sleep(delay)  # a plain sleep wakes cheaper than Event.wait; stop() waits one interval at most
         self.overhead_s = time.thread_time() - cpu0
 
     def stop(self) -> None:
@@ -274,3 +287,5 @@ class Sampler:
             self._thread.join(timeout=5)
         self.sample_once()
         self._csv.close()
+        for group in self.groups.values():
+            _close_view(group)
