@@ -21,3 +21,16 @@ class CrashingOrbSlam3(OrbSlam3):
         if frame.index >= int(self._options.get("crash_at", 20)):
             os.kill(os.getpid(), signal.SIGSEGV)
         return super().track(frame, images, imu)
+
+
+class HungryOrbSlam3(OrbSlam3):
+    """Real ORB-SLAM3 that, at frame ``allocate_at``, allocates and touches ``allocate_mb`` MB at once."""
+
+    name = "hungry-orbslam3"
+
+    def track(self, frame, images, imu):
+        if frame.index == int(self._options.get("allocate_at", 30)):
+            self._ballast = bytearray(int(self._options.get("allocate_mb", 500)) * 2**20)
+            for i in range(0, len(self._ballast), 4096):  # touch every page: resident, not just reserved
+                self._ballast[i] = 1
+        return super().track(frame, images, imu)

@@ -21,7 +21,7 @@ TEST_FILE = """
 import pytest
 
 @pytest.mark.slam(system="orbslam3")
-@pytest.mark.squeeze(cpu=0.5, repeats=1)
+@pytest.mark.squeeze(cpu=0.5, workload={"kind": "stress-cpu", "workers": 1}, repeats=1)
 def test_long(slam_run):
     pass
 """
@@ -33,10 +33,12 @@ def session_dirs(pid: int) -> list[str]:
 
 
 def runners(results: Path) -> list[psutil.Process]:
+    """The session's runner and workload processes (stress-ng runs in the run folder)."""
     found = []
-    for p in psutil.process_iter(["cmdline"]):
+    for p in psutil.process_iter(["cmdline", "cwd"]):
         cmd = " ".join(p.info["cmdline"] or [])
-        if "pytest_slamsqueeze.runner" in cmd and str(results) in cmd:
+        if ("pytest_slamsqueeze.runner" in cmd and str(results) in cmd) or (
+                "stress-ng" in cmd and str(results) in (p.info["cwd"] or "")):
             found.append(p)
     return found
 
@@ -59,7 +61,10 @@ def start_session(tmp_path: Path, shared_data: Path) -> tuple[subprocess.Popen, 
         assert proc.poll() is None, proc.stdout.read()
         assert time.monotonic() < deadline, "the run never started"
         time.sleep(0.1)
-    assert runners(results), "no runner process found"
+    deadline = time.monotonic() + 30
+    while len(runners(results)) < 2:  # the runner and stress-ng (parent and worker)
+        assert time.monotonic() < deadline, f"runner and workload not both found: {runners(results)}"
+        time.sleep(0.1)
     assert session_dirs(proc.pid), "no cgroup of the session found"
     return proc, results
 

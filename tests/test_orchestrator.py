@@ -7,6 +7,7 @@ deadline, telemetry, metrics) is the real one.
 
 from __future__ import annotations
 
+import csv
 import os
 import sys
 from pathlib import Path
@@ -121,6 +122,60 @@ def test_segfault_mid_run_keeps_what_was_streamed(cg, tum, options, tmp_path):
     assert len(live) == 30, "the poses streamed before the crash must survive it"
     assert r.frame_loss_pct == pytest.approx(100 * (FRAMES - 31) / FRAMES)
     assert no_runner_left(tmp_path / "segv")
+
+
+def test_memory_cap_kills_a_run_that_exceeds_it_and_keeps_its_files(cg, tum, options, tmp_path):
+    opts = dict(options, allocate_at=30, allocate_mb=500)
+    r = run(cg, tum, spec_for(tmp_path, opts, caps={"memory_mb": 200}, deadline=False,
+                              adapter="crashing_system:HungryOrbSlam3", name="oom"))
+    assert r.outcome == "failed" and r.failure == "out of memory (cap 200 MB)", r.failure
+    live = (tmp_path / "oom" / "poses_live.txt").read_text().splitlines()
+    assert len(live) == 30, "the poses streamed before the kill must survive it"
+    assert r.telemetry["slam"]["mem_peak_mb"] <= 200.5
+    assert no_runner_left(tmp_path / "oom")
+
+
+def test_disk_read_cap_makes_frames_come_from_disk_at_the_cap(cg, tum, options, tmp_path):
+    seq, frames = tum
+    size_mb = sum(p.stat().st_size for f in frames for p in f.paths.values()) / 2**20
+    r = run(cg, tum, spec_for(tmp_path, options, caps={"disk_read_mbps": 10}, deadline=False, name="disk"))
+    assert r.outcome == "succeeded", r.failure
+    read = r.telemetry["slam"]["read_mb"]
+    assert read >= 0.9 * size_mb, f"only {read:.1f} of {size_mb:.1f} MB came from disk: the page cache served it"
+    rate = read / r.tracking_s
+    assert rate <= 10 * 1.15, f"read {rate:.1f} MB/s under a 10 MB/s cap"
+    assert r.tracking_s >= 0.8 * size_mb / 10
+
+
+def test_frame_indexed_phases_change_cpu_use_at_those_frames(cg, tum, options, tmp_path):
+    phases = [Phase(name="clean", until_frame=30), Phase(name="squeeze", caps={"cpu": 0.5}, until_frame=60),
+              Phase(name="released")]
+    spec = spec_for(tmp_path, options, name="step")
+    spec.phases = phases
+    r = run(cg, tum, spec)
+    assert [p["phase"] for p in r.phases] == ["clean", "squeeze", "released"]
+    assert [p["first_frame"] for p in r.phases] == [0, 30, 60]
+    start = r.phases[0]["t"]
+    events = list(csv.DictReader(open(tmp_path / "step" / "events.csv")))
+    clock = min(float(e["arrival_s"]) for e in events if e["event"] == "deliver" and e["arrival_s"])
+    end = next(float(e["time_s"]) for e in events if e["event"] == "end")
+    for p, frame in zip(r.phases[1:], (30, 60)):
+        arrival = clock + frame / 30.0
+        assert abs(p["t"] - arrival) <= 1 / 30.0 + 0.02, f"{p['phase']} began {p['t'] - arrival:+.3f} s off frame {frame}"
+    cores = phase_cores(tmp_path / "step" / "telemetry.csv", [start, r.phases[1]["t"], r.phases[2]["t"], end])
+    assert cores[1] <= 0.5 * 1.1, f"squeeze phase used {cores[1]:.2f} cores"
+    assert cores[0] > 0.7 and cores[2] > 0.7, f"clean/released used {cores[0]:.2f}/{cores[2]:.2f} cores"
+
+
+def phase_cores(telemetry: Path, bounds: list) -> list[float]:
+    """Mean CPU use of the SLAM group between consecutive bounds, from the telemetry CSV itself."""
+    rows = [(float(r["t"]), float(r["cpu_s"])) for r in csv.DictReader(open(telemetry)) if r["group"] == "slam"]
+    out = []
+    for lo, hi in zip(bounds, bounds[1:]):
+        inside = [x for x in rows if lo + 0.15 <= x[0] <= hi - 0.05]
+        (t0, c0), (t1, c1) = inside[0], inside[-1]
+        out.append((c1 - c0) / (t1 - t0))
+    return out
 
 
 def test_timeout_kills_the_run_and_says_so(cg, tum, options, tmp_path):

@@ -13,12 +13,13 @@ a crash there means "no poses" instead of a lost run.
 
 from __future__ import annotations
 
+import contextlib
 import fcntl
 import hashlib
 import os
 import signal
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterator
 
 import numpy as np
 
@@ -76,21 +77,37 @@ class OrbSlam3(SystemAdapter):
         }
 
     def _vocabulary(self, sequence: Sequence, cache_dir: Path) -> tuple[Path, str]:
+        """Which vocabulary, by ``SLAMSQUEEZE_ORB_VOCABULARY``: auto (default), download, train, or a path.
+
+        auto: ``PYORBSLAM3_VOCAB``, else a cached ORBvoc.txt, else one trained
+        from the sequence (no network). download: the published ORBvoc.txt,
+        fetched once and checked against its SHA-1.
+        """
+        mode = os.environ.get("SLAMSQUEEZE_ORB_VOCABULARY", "auto")
         env = os.environ.get("PYORBSLAM3_VOCAB")
-        if env and Path(env).is_file():
-            return Path(env), f"PYORBSLAM3_VOCAB={env}"
         cached = Path(
             os.environ.get("PYORBSLAM3_CACHE")
             or Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "pyorbslam3"
         ) / "ORBvoc.txt"
-        if cached.is_file():
+        if mode not in ("auto", "download", "train"):
+            if not Path(mode).is_file():
+                raise FileNotFoundError(f"SLAMSQUEEZE_ORB_VOCABULARY={mode}: no such vocabulary file")
+            return Path(mode), f"SLAMSQUEEZE_ORB_VOCABULARY={mode}"
+        if mode == "auto" and env and Path(env).is_file():
+            return Path(env), f"PYORBSLAM3_VOCAB={env}"
+        if mode in ("auto", "download") and cached.is_file():
             return cached, f"cached ORBvoc.txt ({cached})"
+        if mode == "download":
+            url = os.environ.get("SLAMSQUEEZE_ORB_VOCABULARY_URL", vocabulary.ORBVOC_URL)
+            sha1 = os.environ.get("SLAMSQUEEZE_ORB_VOCABULARY_SHA1", vocabulary.ORBVOC_SHA1)
+            with _locked(cached.with_suffix(".lock")):
+                if not cached.is_file():
+                    vocabulary.download_orbvoc(cached, url, sha1)
+            return cached, f"downloaded ORBvoc.txt from {url} (SHA-1 {sha1})"
         images = [next(iter(f.paths.values())) for f in sequence.frames]
         key = vocabulary.images_key(images, 10, 4)
         out = cache_dir / "orbslam3" / "vocabulary" / f"{sequence.kind}-{key}-k10L4.txt"
-        out.parent.mkdir(parents=True, exist_ok=True)
-        with open(out.with_suffix(".lock"), "w") as lock:
-            fcntl.flock(lock, fcntl.LOCK_EX)  # xdist workers share one training
+        with _locked(out.with_suffix(".lock")):  # xdist workers share one training
             if not out.is_file():
                 vocabulary.train_file(images, out)
         return out, f"trained k=10 L=4 from {len(images)} frames of {sequence.root}"
@@ -189,6 +206,14 @@ class OrbSlam3(SystemAdapter):
         if getattr(self, "_save_crash", None):
             out["save_crash"] = f"ORB-SLAM3 crashed ({self._save_crash}) saving its trajectory: no keyframe in the active map"
         return out
+
+
+@contextlib.contextmanager
+def _locked(path: Path) -> Iterator[None]:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        yield
 
 
 def _euroc_to_tum(src: Path, dst: Path) -> None:

@@ -15,6 +15,9 @@ from __future__ import annotations
 
 import hashlib
 import os
+import tarfile
+import tempfile
+import urllib.request
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable, Sequence
@@ -158,3 +161,55 @@ def train_file(image_paths: Sequence[Path], out: Path, k: int = 10, levels: int 
     tmp.write_text(to_text(nodes, k, levels))
     os.replace(tmp, out)
     return out
+
+
+# --------------------------------------------------------------------------- the published vocabulary
+
+#: ORB-SLAM3's own vocabulary (DBoW2, k=10, L=6), as its repository publishes it
+ORBVOC_URL = "https://github.com/UZ-SLAMLab/ORB_SLAM3/raw/master/Vocabulary/ORBvoc.txt.tar.gz"
+ORBVOC_SHA1 = "ad82cc2a05da116bf211192e4748024a19b7606e"  # of the .tar.gz
+
+
+class VocabularyDownloadError(RuntimeError):
+    """The download failed or did not match its checksum; nothing was installed."""
+
+
+def download_orbvoc(dest: Path, url: str = ORBVOC_URL, sha1: str = ORBVOC_SHA1, timeout_s: float = 60.0) -> Path:
+    """Fetch the published ORBvoc.txt.tar.gz, check its SHA-1, and install ORBvoc.txt at ``dest``.
+
+    The archive is hashed as it streams to a temporary file beside ``dest``;
+    only an archive with the expected hash is unpacked, and ``dest`` appears
+    atomically, so a cut download or a tampered file never becomes a vocabulary.
+    """
+    dest = Path(dest)
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp_name = tempfile.mkstemp(suffix=".tar.gz", dir=dest.parent)
+    tmp = Path(tmp_name)
+    part = dest.with_suffix(f".part{os.getpid()}")
+    digest = hashlib.sha1()
+    try:
+        try:
+            with os.fdopen(fd, "wb") as out, urllib.request.urlopen(url, timeout=timeout_s) as response:
+                while chunk := response.read(1 << 20):
+                    digest.update(chunk)
+                    out.write(chunk)
+        except OSError as exc:  # URLError, HTTPError, timeouts are all OSErrors
+            raise VocabularyDownloadError(f"cannot download the ORB vocabulary from {url}: {exc}") from None
+        if digest.hexdigest() != sha1:
+            raise VocabularyDownloadError(f"ORB vocabulary from {url}: SHA-1 {digest.hexdigest()} does not match "
+                                          f"the expected {sha1}; not installed")
+        try:
+            with tarfile.open(tmp, "r:gz") as tar:
+                member = next((m for m in tar.getmembers() if m.isfile() and m.name.endswith("ORBvoc.txt")), None)
+                if member is None:
+                    raise VocabularyDownloadError(f"{url}: the archive holds no ORBvoc.txt")
+                with tar.extractfile(member) as src, open(part, "wb") as dst:  # type: ignore[union-attr]
+                    while chunk := src.read(1 << 20):
+                        dst.write(chunk)
+        except tarfile.TarError as exc:
+            raise VocabularyDownloadError(f"{url}: not a gzip tar archive ({exc})") from None
+        os.replace(part, dest)
+        return dest
+    finally:
+        tmp.unlink(missing_ok=True)
+        part.unlink(missing_ok=True)
