@@ -212,7 +212,23 @@ class SqueezeSession:
         self.orchestrator()
         if needs_cgroups and self._cg is None:
             return f"this constraint needs cgroups, and {self._cg_reason}"
-        return self._gpu_reason(point, cls) or self._workload_reason(point, handle)
+        return self._controller_reason(point) or self._gpu_reason(point, cls) or self._workload_reason(point, handle)
+
+    def _controller_reason(self, point: MatrixPoint) -> str | None:
+        """A cap whose cgroup controller this host lacks (e.g. no io controller delegated) skips."""
+        if self._cg is None:
+            return None
+        backend = self._cg.backend
+        need = {"cpu": "cpu", "memory_mb": "memory", "disk_read_mbps": "io", "disk_write_mbps": "io"}
+        for phase in point.scenario.phases:
+            wanted = {need[k] for k in phase.caps if k in need}
+            if phase.on_exit == "pause" and backend.version == 1:
+                wanted.add("freezer")
+            for controller in sorted(wanted):
+                name = "blkio" if controller == "io" and backend.version == 1 else controller
+                if name not in backend.controllers:
+                    return backend.missing.get(name) or f"the cgroup {name} controller is not available on this host"
+        return None
 
     def gpu_support(self) -> Any:
         if self._gpu_support is None:
