@@ -32,28 +32,6 @@ while True:
 """
 
 
-@pytest.fixture(scope="module")
-def backend() -> cg.Backend:
-    if os.geteuid() != 0:
-        pytest.skip("cap tests need root")
-    try:
-        return cg.detect()
-    except cg.CgroupUnavailable as e:
-        pytest.skip(f"no usable cgroups on this host: {e}")
-
-
-@pytest.fixture
-def session(backend: cg.Backend) -> Iterator[cg.Session]:
-    try:
-        s = cg.Session(backend, register_atexit=False)
-    except cg.CgroupUnavailable as e:
-        pytest.skip(str(e))
-    try:
-        yield s
-    finally:
-        s.close()
-
-
 def need(cap: caps.Cap, group: cg.Group) -> None:
     try:
         cap._require(group)

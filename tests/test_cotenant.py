@@ -16,7 +16,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any
 
 import numpy as np
 import psutil
@@ -26,27 +26,9 @@ from pytest_slamsqueeze import cgroups as cg
 from pytest_slamsqueeze.workloads import WorkloadContext, WorkloadError, create
 from pytest_slamsqueeze.workloads import cotenant
 from pytest_slamsqueeze.workloads.cotenant import CoTenant
-from pytest_slamsqueeze.workloads.stressng import SpecError
+from pytest_slamsqueeze.workloads.process import SpecError
 
 TUM_RPY = "tum/rgbd_dataset_freiburg1_rpy"
-
-
-@pytest.fixture(scope="module")
-def backend() -> cg.Backend:
-    if os.geteuid() != 0:
-        pytest.skip("workloads in cgroups need root")
-    try:
-        return cg.detect()
-    except cg.CgroupUnavailable as e:
-        pytest.skip(f"no usable cgroups on this host: {e}")
-
-
-@pytest.fixture
-def session(backend: cg.Backend) -> Iterator[cg.Session]:
-    with cg.Session(backend, register_atexit=False) as s:
-        yield s
-        leftovers = {name: g.pids() for name, g in s.groups.items() if g.pids()}
-    assert not leftovers, f"processes left in groups: {leftovers}"
 
 
 @pytest.fixture(scope="module")

@@ -27,16 +27,6 @@ MiB = 1 << 20
 SEEN_PIDS: set[int] = set()  # every process a test here started, checked at the end
 
 
-@pytest.fixture(scope="module")
-def backend() -> cg.Backend:
-    if os.geteuid() != 0:
-        pytest.skip("workloads in cgroups need root")
-    try:
-        return cg.detect()
-    except cg.CgroupUnavailable as e:
-        pytest.skip(f"no usable cgroups on this host: {e}")
-
-
 @pytest.fixture(scope="module", autouse=True)
 def nothing_left() -> Iterator[None]:
     yield
@@ -45,13 +35,10 @@ def nothing_left() -> Iterator[None]:
 
 
 @pytest.fixture
-def session(backend: cg.Backend) -> Iterator[cg.Session]:
+def session(session: cg.Session) -> cg.Session:
     if shutil.which("stress-ng") is None:
         pytest.skip("stress-ng is not installed (apt-get install stress-ng)")
-    with cg.Session(backend, register_atexit=False) as s:
-        yield s
-        leftovers = {name: g.pids() for name, g in s.groups.items() if g.pids()}
-    assert not leftovers, f"processes left in groups: {leftovers}"
+    return session
 
 
 def is_alive(pid: int, name: str = "") -> bool:

@@ -121,9 +121,39 @@ class Sequence:
         return self.frames[first:stop]
 
 
+class StereoSequence(Sequence):
+    """A sequence of grey stereo pairs keyed ``cam0``/``cam1`` (EuRoC, KITTI, synthetic)."""
+
+    def load(self, frame: FrameRef, sensor: str) -> dict[str, np.ndarray]:
+        import cv2
+
+        reason = self.supports(sensor)
+        if reason:
+            raise DatasetError(reason)
+        base = sensor.split("-")[0]
+        left = read_image(frame.paths["cam0"], cv2.IMREAD_GRAYSCALE)
+        if base == "mono":
+            return {"image": left}
+        if base == "stereo":
+            return {"left": left, "right": read_image(frame.paths["cam1"], cv2.IMREAD_GRAYSCALE)}
+        raise DatasetError(f"{self.kind} sequence {self.root} cannot feed sensor {sensor!r}")
+
+
 # -- helpers shared by the readers ------------------------------------------------
 # They live here, beside the contract, so every reader reports a bad file the
 # same way: path, line, and what was expected.
+
+
+def read_groundtruth(path: Path, reader: Any, *args: Any) -> Trajectory:
+    """``reader(path, *args)``, with a missing or malformed file reported as a DatasetError."""
+    from ..trajectory import TrajectoryFormatError
+
+    if not Path(path).is_file():
+        raise DatasetError(f"ground truth not found: {path}")
+    try:
+        return reader(path, *args)
+    except TrajectoryFormatError as exc:
+        raise DatasetError(str(exc)) from None
 
 
 def require(path: Path, what: str = "file") -> Path:

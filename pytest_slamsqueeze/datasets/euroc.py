@@ -20,16 +20,16 @@ from pathlib import Path
 
 import numpy as np
 
-from ..trajectory import Trajectory, TrajectoryFormatError, read_euroc_csv
+from ..trajectory import Trajectory, read_euroc_csv
 from .base import (
     Calibration,
     CameraModel,
     DatasetError,
     FrameRef,
     ImuModel,
-    Sequence,
+    StereoSequence,
+    read_groundtruth,
     index_lines,
-    read_image,
     read_opencv_yaml,
     require,
     yaml_matrix,
@@ -222,7 +222,7 @@ def read_imu_csv(path: Path) -> tuple[np.ndarray, list[str]]:
     return out, warnings
 
 
-class EurocSequence(Sequence):
+class EurocSequence(StereoSequence):
     """An ASL-layout sequence; frame paths are keyed ``cam0`` (and ``cam1`` when stereo)."""
 
     kind = "euroc"
@@ -320,25 +320,5 @@ class EurocSequence(Sequence):
 
     def groundtruth(self) -> Trajectory:
         if self._gt is None:
-            path = self.mav0 / "state_groundtruth_estimate0" / "data.csv"
-            if not path.is_file():
-                raise DatasetError(f"ground truth not found: {path}")
-            try:
-                self._gt = read_euroc_csv(path)
-            except TrajectoryFormatError as exc:
-                raise DatasetError(str(exc)) from None
+            self._gt = read_groundtruth(self.mav0 / "state_groundtruth_estimate0" / "data.csv", read_euroc_csv)
         return self._gt
-
-    def load(self, frame: FrameRef, sensor: str) -> dict[str, np.ndarray]:
-        import cv2
-
-        reason = self.supports(sensor)
-        if reason:
-            raise DatasetError(reason)
-        base = sensor.split("-")[0]
-        left = read_image(frame.paths["cam0"], cv2.IMREAD_GRAYSCALE)
-        if base == "mono":
-            return {"image": left}
-        if base == "stereo":
-            return {"left": left, "right": read_image(frame.paths["cam1"], cv2.IMREAD_GRAYSCALE)}
-        raise DatasetError(f"{self.kind} sequence {self.root} cannot feed sensor {sensor!r}")

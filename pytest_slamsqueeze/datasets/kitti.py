@@ -15,8 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..trajectory import Trajectory, TrajectoryFormatError, read_kitti
-from .base import Calibration, CameraModel, DatasetError, FrameRef, Sequence, index_lines, read_image, require
+from ..trajectory import Trajectory, read_kitti
+from .base import (Calibration, CameraModel, DatasetError, FrameRef, StereoSequence, index_lines, read_groundtruth,
+                   read_image, require)
 
 RATE_HZ = 10.0
 PAIRS = (("image_0", "image_1"), ("image_2", "image_3"))
@@ -60,7 +61,7 @@ def camera_from_projection(p: np.ndarray, width: int, height: int) -> CameraMode
     return CameraModel(width, height, k[0, 0], k[1, 1], k[0, 2], k[1, 2], [0.0, 0.0, 0.0, 0.0], t_bs.tolist())
 
 
-class KittiSequence(Sequence):
+class KittiSequence(StereoSequence):
     """A KITTI odometry sequence.
 
     Frame paths and cameras are keyed ``cam0`` (left) and ``cam1`` (right) of
@@ -149,22 +150,5 @@ class KittiSequence(Sequence):
     def groundtruth(self) -> Trajectory:
         """cam0's poses. With the colour pair the body is still cam0: image_2's T_BS carries the offset."""
         if self._gt is None:
-            try:
-                self._gt = read_kitti(self.poses_path(), self.stamps)
-            except TrajectoryFormatError as exc:
-                raise DatasetError(str(exc)) from None
+            self._gt = read_groundtruth(self.poses_path(), read_kitti, self.stamps)
         return self._gt
-
-    def load(self, frame: FrameRef, sensor: str) -> dict[str, np.ndarray]:
-        import cv2
-
-        reason = self.supports(sensor)
-        if reason:
-            raise DatasetError(reason)
-        base = sensor.split("-")[0]
-        left = read_image(frame.paths["cam0"], cv2.IMREAD_GRAYSCALE)
-        if base == "mono":
-            return {"image": left}
-        if base == "stereo":
-            return {"left": left, "right": read_image(frame.paths["cam1"], cv2.IMREAD_GRAYSCALE)}
-        raise DatasetError(f"kitti sequence {self.root} cannot feed sensor {sensor!r}")

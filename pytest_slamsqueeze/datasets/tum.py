@@ -21,13 +21,14 @@ from typing import Any
 
 import numpy as np
 
-from ..trajectory import Trajectory, TrajectoryFormatError, read_tum
+from ..trajectory import Trajectory, read_tum
 from .base import (
     Calibration,
     CameraModel,
     DatasetError,
     FrameRef,
     Sequence,
+    read_groundtruth,
     index_lines,
     read_image,
     read_opencv_yaml,
@@ -190,13 +191,7 @@ class TumSequence(Sequence):
 
     def groundtruth(self) -> Trajectory:
         if self._gt is None:
-            path = self.root / "groundtruth.txt"
-            if not path.is_file():
-                raise DatasetError(f"ground truth not found: {path}")
-            try:
-                self._gt = read_tum(path)
-            except TrajectoryFormatError as exc:
-                raise DatasetError(str(exc)) from None
+            self._gt = read_groundtruth(self.root / "groundtruth.txt", read_tum)
         return self._gt
 
     def load(self, frame: FrameRef, sensor: str) -> dict[str, np.ndarray]:
