@@ -7,8 +7,9 @@ relocalisation attempts ran out, and the frame after it starts a new map, so
 both are read off the per-frame tracking state. The trajectory is saved with
 ORB-SLAM3's EuRoC writer, which keeps the largest map only (its TUM writer
 mixes frames of every map in one frame of reference). Saving with no keyframe
-in any map segfaults inside ORB-SLAM3, so the save runs in a forked child and
-a crash there means "no poses" instead of a lost run.
+in any map segfaults (or hangs) inside ORB-SLAM3, so when the last frame was
+not tracked the save runs in a forked child, and a crash there means "no
+poses" instead of a lost run.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ import fcntl
 import hashlib
 import os
 import signal
+import time
 from pathlib import Path
 from typing import Any, Iterator
 
@@ -30,6 +32,7 @@ from pytest_slamsqueeze.trajectory import Trajectory, quat_wxyz_to_rotation, rea
 from . import settings as settings_mod
 from . import vocabulary
 
+TRACKING = ("OK", "OK_KLT", "RECENTLY_LOST")  # states in which the active map has keyframes
 SENSOR_NAMES = {
     "mono": "MONOCULAR",
     "stereo": "STEREO",
@@ -170,19 +173,43 @@ class OrbSlam3(SystemAdapter):
     def finish(self, trajectory_path: Path) -> None:
         self._slam.shutdown()
         raw = trajectory_path.with_name("trajectory_orbslam3.txt")
-        self._save_isolated(raw)
+        if self._last_state in TRACKING:
+            self._save(raw)  # the map being tracked has keyframes: the save cannot crash
+        else:
+            self._save_isolated(raw)
         traj = read_tum(raw) if raw.is_file() else Trajectory.empty()
         write_tum(trajectory_path, self._to_body(traj))
 
-    def _save_isolated(self, path: Path) -> None:
+    def _save(self, path: Path) -> None:
+        """ORB-SLAM3's EuRoC writer keeps only the largest map; its TUM writer mixes every map's frames."""
+        self._slam.save_trajectory_euroc(str(path) + ".euroc")
+        _euroc_to_tum(Path(str(path) + ".euroc"), path)
+
+    def _save_isolated(self, path: Path, timeout_s: float = 30.0) -> None:
+        """Save in a forked child when no map may have a keyframe (ORB-SLAM3 then reads garbage).
+
+        ORB-SLAM3's Shutdown does not wait for its mapping threads, and a fork
+        copies any map lock they hold, locked; so the child waits a moment
+        first, dies by itself after ``timeout_s`` and is killed if it hangs.
+        """
+        time.sleep(1.0)  # let the mapping threads release the map before fork copies their locks
         pid = os.fork()
-        if pid == 0:  # child: a segfault here must not take the runner down
-            try:  # the EuRoC writer keeps only the largest map; the TUM one mixes maps' frames
-                self._slam.save_trajectory_euroc(str(path) + ".euroc")
-                _euroc_to_tum(Path(str(path) + ".euroc"), path)
+        if pid == 0:  # child: a segfault or a hang here must not take the runner down
+            try:
+                signal.alarm(int(timeout_s))
+                self._save(path)
             finally:
                 os._exit(0)
-        _, status = os.waitpid(pid, 0)
+        deadline = time.monotonic() + timeout_s + 5
+        while True:
+            done, status = os.waitpid(pid, os.WNOHANG)
+            if done:
+                break
+            if time.monotonic() > deadline:
+                os.kill(pid, signal.SIGKILL)
+                _, status = os.waitpid(pid, 0)
+                break
+            time.sleep(0.05)
         if os.WIFSIGNALED(status):
             self._save_crash = signal.Signals(os.WTERMSIG(status)).name
             path.unlink(missing_ok=True)
@@ -204,7 +231,8 @@ class OrbSlam3(SystemAdapter):
             "settings": self._options.get("settings"),
         }
         if getattr(self, "_save_crash", None):
-            out["save_crash"] = f"ORB-SLAM3 crashed ({self._save_crash}) saving its trajectory: no keyframe in the active map"
+            out["save_crash"] = (f"ORB-SLAM3 died ({self._save_crash}) saving its trajectory: "
+                                 "no map with a keyframe, or it hung")
         return out
 
 
