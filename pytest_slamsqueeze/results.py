@@ -12,6 +12,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import re
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -168,8 +169,10 @@ class Cell:
 
     @property
     def uid(self) -> str:
-        """Unique within a session: the same setting may be a cell of two experiments."""
-        return f"{self.labels.get('experiment') or 'results'}--{self.key}"
+        """Unique within a session: one setting may be a cell of two experiments, or two columns of one
+        (E2's 4- and 2-core columns both end with no workers)."""
+        column = re.sub(r"[^A-Za-z0-9_.]+", "-", self.column).strip("-")
+        return f"{self.labels.get('experiment') or 'results'}--{self.key}--{column}"
 
     @property
     def succeeded_runs(self) -> list[RunResult]:

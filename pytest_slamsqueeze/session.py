@@ -13,7 +13,6 @@ import contextlib
 import fcntl
 import json
 import os
-import platform
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -21,9 +20,11 @@ from typing import Any, Iterator
 
 import pytest
 
+from . import junit
 from . import options as opts
 from .adapter import alignment_for, known_systems, load_adapter
 from .datasets import DatasetError, Sequence, open_dataset
+from .host import Host
 from .matrix import MatrixPoint
 from .orchestrator import Orchestrator, RunContext
 from .results import Cell, RunResult
@@ -69,7 +70,7 @@ class SqueezeSession:
         self._cg: Any = None
         self._cg_reason: str | None = None
         self._orchestrator: Orchestrator | None = None
-        self._gpu_support: Any = None
+        self._host: Host | None = None
         self.cells: list[Cell] = []
         self.messages: list[str] = []
         self._check_systems()
@@ -212,88 +213,14 @@ class SqueezeSession:
         self.orchestrator()
         if needs_cgroups and self._cg is None:
             return f"this constraint needs cgroups, and {self._cg_reason}"
-        return self._controller_reason(point) or self._gpu_reason(point, cls) or self._workload_reason(point, handle)
+        host = self.host()
+        return (host.controller_reason(point.scenario) or host.gpu_reason(point, cls)
+                or host.workload_reason(point, handle.kind, handle.path))
 
-    def _controller_reason(self, point: MatrixPoint) -> str | None:
-        """A cap whose cgroup controller this host lacks (e.g. no io controller delegated) skips."""
-        if self._cg is None:
-            return None
-        backend = self._cg.backend
-        need = {"cpu": "cpu", "memory_mb": "memory", "disk_read_mbps": "io", "disk_write_mbps": "io"}
-        for phase in point.scenario.phases:
-            wanted = {need[k] for k in phase.caps if k in need}
-            if phase.on_exit == "pause" and backend.version == 1:
-                wanted.add("freezer")
-            for controller in sorted(wanted):
-                name = "blkio" if controller == "io" and backend.version == 1 else controller
-                if name not in backend.controllers:
-                    return backend.missing.get(name) or f"the cgroup {name} controller is not available on this host"
-        return None
-
-    def gpu_support(self) -> Any:
-        if self._gpu_support is None:
-            from .gpu import GpuCapSupport
-
-            self._gpu_support = GpuCapSupport.detect()
-        return self._gpu_support
-
-    def _gpu_caps(self, point: MatrixPoint) -> dict[str, float]:
-        from .gpu import gpu_caps
-
-        per_phase = [gpu_caps(p.caps) for p in point.scenario.phases]
-        if any(c != per_phase[0] for c in per_phase):
-            pytest.fail(f"{point.id}: GPU caps cannot change between phases (HAMi-core reads them when the "
-                        f"system starts); found {per_phase}", pytrace=False)
-        return per_phase[0] if per_phase else {}
-
-    def _gpu_applies(self, point: MatrixPoint, cls: Any) -> bool:
-        """A GPU cap on a system that uses no GPU, on a host without one, caps nothing: it does not apply."""
-        return bool(self._gpu_caps(point)) and (cls.uses_gpu or self.gpu_support().available)
-
-    def _gpu_reason(self, point: MatrixPoint, cls: Any) -> str | None:
-        if not self._gpu_applies(point, cls):
-            return None
-        from .gpu import GpuCapError
-
-        try:
-            return self.gpu_support().reason_for(self._gpu_caps(point), self.settings["hami-lib"],
-                                                 torch_fallback=cls.torch_based)
-        except GpuCapError as exc:
-            pytest.fail(f"{point.id}: {exc}", pytrace=False)
-
-    def _workload_reason(self, point: MatrixPoint, handle: DatasetHandle) -> str | None:
-        """A workload this host cannot run (no GPU, no stress-ng, no SAM 3) skips; a bad spec fails."""
-        import tempfile
-
-        from .workloads import WorkloadContext, WorkloadError, create
-        from .workloads.process import SpecError
-
-        with tempfile.TemporaryDirectory() as tmp:
-            ctx = WorkloadContext(out_dir=Path(tmp), dataset_kind=handle.kind, dataset_path=handle.path)
-            for phase in point.scenario.phases:
-                for k, spec in enumerate(phase.workloads):
-                    try:
-                        create(spec, f"check-{k}", ctx)
-                    except SpecError as exc:
-                        pytest.fail(f"{point.id}: {exc}", pytrace=False)
-                    except WorkloadError as exc:
-                        return str(exc)
-        return None
-
-    def gpu_env_for(self, point: MatrixPoint, cls: Any) -> tuple[Any, str | None]:
-        """The runner's GPU environment (per run folder) and how GPU caps are enforced, or why not."""
-        caps = self._gpu_caps(point)
-        if not caps:
-            return None, None
-        if not self._gpu_applies(point, cls):
-            return None, f"not applied: {point.system} uses no GPU and this host has none ({self.gpu_support().reason})"
-        from .gpu import hami_env, torch_fallback_env
-
-        mode = self.gpu_support().mode(caps, self.settings["hami-lib"], torch_fallback=cls.torch_based)
-        lib = self.settings["hami-lib"]
-        if mode == "hami":
-            return (lambda run_dir: hami_env(caps, lib, run_dir)), "hami-core"
-        return (lambda run_dir: torch_fallback_env(caps, run_dir=run_dir)), "torch fallback"
+    def host(self) -> Host:
+        if self._host is None:
+            self._host = Host(self._cg, self.settings["hami-lib"])
+        return self._host
 
     def sensor_for(self, point: MatrixPoint, handle: DatasetHandle) -> str:
         return point.resolved_sensor
@@ -316,7 +243,7 @@ class SqueezeSession:
             warmup=int(self.setting(point, "warmup")),
         )
         cls = type(adapter)
-        gpu_env, gpu_mode = self.gpu_env_for(point, cls)
+        gpu_env, gpu_mode = self.host().gpu_env_for(point, cls)
         ctx = RunContext(sequence=handle.sequence, frames=frames, align=alignment_for(sensor),
                          max_diff=float(self.setting(point, "t-max-diff")), gpu_env_for=gpu_env)
         orch = self.orchestrator()
@@ -387,7 +314,7 @@ class SqueezeSession:
 
     def record(self, node: Any, cell: Cell) -> None:
         """Every metric as a JUnit property (``slam.*``), so CI dashboards can chart them."""
-        for name, value in junit_properties(cell).items():
+        for name, value in junit.properties(cell).items():
             node.user_properties.append((name, value))
 
     # -- end of session --------------------------------------------------------------
@@ -399,35 +326,10 @@ class SqueezeSession:
             self.messages += remove_stale()
         except (CgroupUnavailable, OSError) as exc:
             self.messages.append(f"no stale-cgroup check: {exc}")
-        try:
-            from _pytest.junitxml import xml_key
-        except ImportError:
-            return
-        xml = config.stash.get(xml_key, None)
-        if xml is not None:
-            for name, value in self.host_facts().items():
-                xml.add_global_property(name, value)
+        junit.add_host_facts(config)
 
     def junit_suite_properties(self, config: pytest.Config) -> None:
-        """xunit2 allows properties only on the test suite: put each cell's there, named by test id."""
-        try:
-            from _pytest.junitxml import xml_key
-        except ImportError:
-            return
-        xml = config.stash.get(xml_key, None)
-        if xml is None or getattr(xml, "family", "xunit1") != "xunit2" or not (self.results_dir / "cells").is_dir():
-            return
-        from . import report
-
-        for data in report.load_cells(self.results_dir):
-            nodeid = data.get("labels", {}).get("nodeid")
-            if not nodeid or data.get("labels", {}).get("experiment", "").endswith(("-search", "-reference")):
-                continue
-            runs = [RunResult.from_dict(r) for r in data.get("run_results", [])]
-            cell = Cell(key=data["key"], system=data["system"], dataset=data["dataset"], column=data["column"],
-                        runs=runs, labels=data.get("labels", {}))
-            for name, value in junit_properties(cell).items():
-                xml.add_global_property(f"{nodeid}|{name}", value)
+        junit.add_cell_suite_properties(config, self.results_dir)
 
     def report_header(self) -> list[str]:
         datasets = ", ".join(f"{k}:{p}" for k, p in self.datasets())
@@ -474,73 +376,8 @@ class SqueezeSession:
             path = baseline.save(report.load_cells(self.results_dir), self.baseline_dir, self.settings["save"])
             tr.write_line(f"saved baseline {self.settings['save']!r}: {path}")
 
-    def host_facts(self) -> dict[str, str]:
-        from .caps import available_cores
-
-        return {
-            "slam.host": platform.node(),
-            "slam.host_cores": str(available_cores()),
-            "slam.host_memory_gib": f"{os.sysconf('SC_PAGE_SIZE') * os.sysconf('SC_PHYS_PAGES') / 2**30:.1f}",
-            "slam.kernel": platform.release(),
-            "slam.python": platform.python_version(),
-        }
-
     def close(self) -> None:
         if self._cg is not None:
             self._cg.close()
             self._cg = None
 
-
-def _prop(value: Any) -> str:
-    if value is None:
-        return ""
-    if isinstance(value, float):
-        return f"{value:.6g}"
-    return str(value)
-
-
-def junit_properties(cell: Cell) -> dict[str, str]:
-    caps = cell.labels.get("caps", {})
-    first = cell.runs[0] if cell.runs else None
-    props: dict[str, Any] = {
-        "slam.outcome": cell.outcome,
-        "slam.failure": cell.failure,
-        "slam.frame_loss_pct": cell.frame_loss_pct,
-        "slam.poses": cell.poses,
-        "slam.ate_m": cell.ate_m,
-        "slam.spe_m": cell.spe_m,
-        "slam.cpu_mean_cores": cell.cpu_mean_cores,
-        "slam.cap_cores": caps.get("cpu"),
-        "slam.cap_binding": all((cell.labels.get("cap_binding") or {}).values()) if caps.get("cpu") else None,
-        "slam.repeats": len(cell.runs),
-        "slam.runs_succeeded": len(cell.succeeded_runs),
-        "slam.system": cell.system,
-        "slam.dataset": cell.dataset,
-        "slam.column": cell.column,
-        "slam.deadline": cell.labels.get("deadline"),
-        "slam.cpu_peak_cores": cell.telemetry_peak("slam", "cpu_peak_cores_1s"),
-        "slam.throttled_s": cell.telemetry_mean("slam", "throttled_s"),
-        "slam.mem_mean_mb": cell.telemetry_mean("slam", "mem_mean_mb"),
-        "slam.mem_peak_mb": cell.telemetry_peak("slam", "mem_peak_mb"),
-        "slam.read_mb": cell.telemetry_mean("slam", "read_mb"),
-        "slam.gpu_mem_peak_mb": cell.telemetry_peak("slam", "gpu_mem_peak_mb"),
-        "slam.vocabulary": (first.system_info.get("vocabulary_source") if first else None),
-        "slam.artifacts": str(cell.folder) if cell.folder else None,
-    }
-    for key in ("memory_mb", "disk_read_mbps", "disk_write_mbps", "gpu_memory_mb", "gpu_sm_pct"):
-        if key in caps:
-            props[f"slam.cap_{key}"] = caps[key]
-    if cell.labels.get("gpu_caps"):
-        props["slam.gpu_caps"] = cell.labels["gpu_caps"]
-    for name in sorted({n for r in cell.runs for n in r.telemetry.get("workload_info", {})}):
-        group = name.split("#")[0]
-        props[f"slam.workload.{name}.cpu_mean_cores"] = cell.telemetry_mean(group, "cpu_mean_cores")
-        for key in ("busy_share", "frames_processed", "mean_ms_per_frame", "state"):
-            values = [r.telemetry["workload_info"][name].get(key) for r in cell.runs
-                      if name in r.telemetry.get("workload_info", {})]
-            values = [v for v in values if v is not None]
-            if values:
-                props[f"slam.workload.{name}.{key}"] = (sum(values) / len(values)
-                                                        if all(isinstance(v, (int, float)) for v in values)
-                                                        else values[0])
-    return {k: _prop(v) for k, v in props.items()}

@@ -9,7 +9,6 @@ from pathlib import Path
 
 import pytest
 
-from pytest_slamsqueeze import report
 from pytest_slamsqueeze.results import Cell, RunResult
 
 
@@ -73,3 +72,32 @@ def test_report_refuses_a_folder_that_is_not_a_results_folder(tmp_path):
     done = subprocess.run([sys.executable, "-m", "pytest_slamsqueeze.cli", "report", str(tmp_path)],
                           capture_output=True, text=True)
     assert done.returncode == 2 and "not a session results folder" in done.stderr
+
+
+def test_xunit2_gets_each_cells_properties_on_the_suite(tmp_path):
+    from _pytest.junitxml import xml_key
+
+    from pytest_slamsqueeze import junit
+
+    folder = write_folder(tmp_path)
+    for path in (folder / "cells").glob("*.json"):
+        data = json.loads(path.read_text())
+        data["labels"]["nodeid"] = f"suites/e1_cpu.py::test_e1[{data['key']}]"
+        path.write_text(json.dumps(data))
+
+    class FakeXml:
+        family = "xunit2"
+        props: list[tuple[str, str]] = []
+
+        def add_global_property(self, name, value):
+            self.props.append((name, value))
+
+    class FakeConfig:
+        stash = pytest.Stash()
+
+    config = FakeConfig()
+    config.stash[xml_key] = FakeXml()
+    junit.add_cell_suite_properties(config, folder)
+    props = dict(FakeXml.props)
+    assert props["suites/e1_cpu.py::test_e1[orbslam3-rgbd-tum-cpu0.5]|slam.outcome"] == "failed"
+    assert props["suites/e1_cpu.py::test_e1[orbslam3-rgbd-tum-deadline]|slam.frame_loss_pct"] == "3"

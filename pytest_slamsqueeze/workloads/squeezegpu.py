@@ -513,11 +513,11 @@ class SqueezeGpuWorkload(ProcessWorkload):
         """Fail before anything starts when the device cannot run here, saying what is missing."""
         if self.device == "cpu" or self.backend == "numpy":
             return
-        if importlib.util.find_spec("torch") is None:
-            raise WorkloadError(f"SqueezeGPU on {self.device} needs PyTorch with CUDA, which is not installed")
-        reason = _nvml_reason()
+        reason = _nvml_reason()  # no GPU is the more basic reason, so it is said first
         if not reason.startswith("NVML sees") or reason.startswith("NVML sees 0 "):
             raise WorkloadError(f"SqueezeGPU on {self.device} needs an NVIDIA GPU: {reason}")
+        if importlib.util.find_spec("torch") is None:
+            raise WorkloadError(f"SqueezeGPU on {self.device} needs PyTorch with CUDA, which is not installed")
 
     def command(self) -> list[str]:
         cmd = [sys.executable, "-m", "pytest_slamsqueeze.workloads.squeezegpu",
