@@ -28,7 +28,10 @@ def _fmt(v: float | None, unit: str, digits: int = 3) -> str:
 def _caps_text(caps: dict[str, Any]) -> str:
     units = {"cpu": " cores", "memory_mb": " MB", "disk_read_mbps": " MB/s read", "disk_write_mbps": " MB/s write",
              "gpu_memory_mb": " MB GPU", "gpu_sm_pct": " % GPU SM"}
-    return ", ".join(f"{k.split('_')[0]} {v:g}{units.get(k, '')}" for k, v in caps.items()) or "none"
+    def unit(k: str, v: float) -> str:
+        return " core" if k == "cpu" and v == 1 else units.get(k, "")
+
+    return ", ".join(f"{k.split('_')[0]} {v:g}{unit(k, v)}" for k, v in caps.items()) or "none"
 
 
 def check(result: Cell | RunResult, *, max_frame_loss_pct: float | None = None, min_poses: float | None = None,
@@ -68,6 +71,7 @@ def describe(result: Cell | RunResult) -> tuple[str, dict[str, Any], str]:
 def assert_run(result: Cell | RunResult, *, max_frame_loss_pct: float | None = None, min_poses: float | None = None,
                max_ate_m: float | None = None, max_spe_m: float | None = None, must_succeed: bool = True) -> None:
     """Fail with a readable message when any threshold is not met."""
+    __tracebackhide__ = True  # the message says it all; pytest shows the test's line, not this module
     rows = check(result, max_frame_loss_pct=max_frame_loss_pct, min_poses=min_poses, max_ate_m=max_ate_m,
                  max_spe_m=max_spe_m, must_succeed=must_succeed)
     bad = [r for r in rows if "FAIL" in r]

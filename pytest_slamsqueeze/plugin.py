@@ -101,6 +101,7 @@ def pytest_generate_tests(metafunc: pytest.Metafunc) -> None:
 @pytest.hookimpl(wrapper=True)
 def pytest_pyfunc_call(pyfuncitem: pytest.Function) -> Any:
     """After a passing test body: the slam_assert thresholds, then the baseline comparison."""
+    __tracebackhide__ = True
     result = yield  # a failing body raises here and is reported as it is
     cell = getattr(pyfuncitem, "_slamsqueeze_cell", None)
     if cell is None:

@@ -121,6 +121,9 @@ class RunResult:
     artifacts: dict[str, str] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
 
+    def __repr__(self) -> str:
+        return f"<RunResult {self.run_id} {self.outcome}{': ' + self.failure if self.failure else ''}>"
+
     @property
     def succeeded(self) -> bool:
         return self.outcome == "succeeded"
@@ -166,6 +169,9 @@ class Cell:
     column: str
     runs: list[RunResult]
     labels: dict[str, Any] = field(default_factory=dict)
+
+    def __repr__(self) -> str:
+        return f"<Cell {self.key} [{self.column}] {self.entry()}, {len(self.runs)} run(s)>"
 
     @property
     def uid(self) -> str:
