@@ -125,7 +125,6 @@ OPTIONS = [
     Option("cpusets", "with pytest-xdist: give each worker its own cores instead of serialising runs",
            default=False, type=_bool, flag=True),
 ]
-BY_NAME = {o.name: o for o in OPTIONS}
 
 
 def add_options(parser: pytest.Parser) -> None:

@@ -52,7 +52,6 @@ class Progress:
         self.ready: float | None = None
         self.clock_start: float | None = None
         self.last_delivered = -1
-        self.ended = False
 
     def update(self) -> None:
         try:
@@ -76,8 +75,6 @@ class Progress:
                 self.last_delivered = max(self.last_delivered, int(parts[1]))
                 if parts[3] and self.clock_start is None:
                     self.clock_start = float(parts[3])
-            elif event == "end":
-                self.ended = True
 
 
 class Workloads:
@@ -276,6 +273,9 @@ class Orchestrator:
             if group is not None:
                 try:
                     oom = oom_kills(group)
+                    peak = group.memory_peak()  # the kernel's high-water mark, between samples too
+                    if peak is not None:
+                        result.telemetry["memory_peak_kernel_mb"] = peak / 2**20
                 except OSError:
                     oom = 0
                 group.remove()
@@ -349,6 +349,10 @@ class Orchestrator:
             window = (start, end) if start is not None and end is not None and end > start else (0.0, float("inf"))
             result.tracking_s = window[1] - window[0] if end is not None and start is not None else None
             result.telemetry.update({name: s.summary(*window) for name, s in sampler.series.items()})
+            kernel_peak = result.telemetry.pop("memory_peak_kernel_mb", None)
+            slam = result.telemetry.get("slam")
+            if kernel_peak is not None and slam:
+                slam["mem_peak_mb"] = max(slam.get("mem_peak_mb") or 0.0, kernel_peak)
         result.phases = _phase_stats(spec, transitions, ev, len(stamps))
         result.artifacts = {p.stem if p.suffix != ".png" else p.name: str(p) for p in sorted(out.iterdir()) if p.is_file()}
         _classify(result, status, timed_out, oom, spec)
