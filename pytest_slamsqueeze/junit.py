@@ -98,6 +98,7 @@ def properties(cell: Cell) -> dict[str, str]:
         "slam.gpu_mem_peak_mb": cell.telemetry_peak("slam", "gpu_mem_peak_mb"),
         "slam.vocabulary": (first.system_info.get("vocabulary_source") if first else None),
         "slam.artifacts": str(cell.folder) if cell.folder else None,
+        "slam.warnings": "; ".join(dict.fromkeys(w for r in cell.runs for w in r.warnings)) or None,
     }
     for key in ("memory_mb", "disk_read_mbps", "disk_write_mbps", "gpu_memory_mb", "gpu_sm_pct"):
         if key in caps:

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
-from . import metrics
+from . import metrics, pagecache
 from .caps import CapNotApplied, CapSet, CapUnavailable, binding, compete_as_tasks, oom_kills, pin_cpus
 from .cgroups import CgroupError, Group
 from .cgroups import Session as CgroupSession
@@ -222,7 +222,10 @@ class Orchestrator:
             workloads = Workloads(self.cg, spec.run_id, wctx, sampler.add, cpus=self.cpus)
             workloads.apply(spec.phases[0], None)
             if any("disk_read_mbps" in p.caps for p in spec.phases) and not spec.dataset.preload:
-                evict_from_page_cache(ctx.frames)
+                cached = evict_from_page_cache(ctx.frames)
+                if cached:
+                    result.warnings.append(f"{cached / 2**20:.1f} MB of the frames stayed in the page cache "
+                                           "despite eviction: those reads escaped the disk cap")
             env = dict(spec.env)
             if ctx.gpu_env_for is not None:
                 env.update(ctx.gpu_env_for(out))
@@ -358,22 +361,14 @@ class Orchestrator:
         _classify(result, status, timed_out, oom, spec)
 
 
-def evict_from_page_cache(frames: list[FrameRef]) -> None:
+def evict_from_page_cache(frames: list[FrameRef]) -> int:
     """Drop the selection's images from the page cache, so a read cap meets real disk reads.
 
     A frame read by an earlier run would otherwise come from memory, which no
-    ``io.max`` / ``blkio.throttle`` limit can slow down.
+    ``io.max`` / ``blkio.throttle`` limit can slow down. Returns the bytes that
+    stayed resident.
     """
-    for frame in frames:
-        for path in frame.paths.values():
-            try:
-                fd = os.open(path, os.O_RDONLY)
-            except OSError:
-                continue
-            try:
-                os.posix_fadvise(fd, 0, 0, os.POSIX_FADV_DONTNEED)
-            finally:
-                os.close(fd)
+    return pagecache.evict(path for frame in frames for path in frame.paths.values())
 
 
 def _cgroup_caps(caps: dict[str, float]) -> dict[str, float]:

@@ -354,6 +354,10 @@ class SqueezeSession:
         if phases:
             tr.write_line(phases)
             tr.write_line("")
+        for data in cells:
+            for run in data.get("run_results", []):
+                for warning in run.get("warnings", []):
+                    tr.write_line(f"warning: {run.get('run_id')}: {warning}")
         self._summarise_comparisons(tr)
         tr.write_line(f"results: {self.results_dir} ({len(written)} report files)")
 

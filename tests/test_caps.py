@@ -18,7 +18,7 @@ from typing import Iterator
 
 import pytest
 
-from pytest_slamsqueeze import caps, cgroups as cg
+from pytest_slamsqueeze import caps, cgroups as cg, pagecache
 
 MIB = 1 << 20
 # n processes that spin until killed; processes, not threads, so the GIL cannot hide a core
@@ -182,13 +182,9 @@ def test_memory_cap_kills_above_and_spares_below(session: cg.Session) -> None:
 
 
 def drop_from_page_cache(path: Path) -> None:
-    """Evict a file's pages so the next read goes to the disk (clean pages only: fsync first)."""
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-        os.posix_fadvise(fd, 0, 0, os.POSIX_FADV_DONTNEED)
-    finally:
-        os.close(fd)
+    """Evict a file's pages so the next read goes to the disk; fail here if the kernel kept them."""
+    left = pagecache.evict([path])
+    assert left == 0, f"{left} bytes of {path} stayed in the page cache after eviction"
 
 
 READER = """
