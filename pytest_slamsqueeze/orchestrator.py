@@ -11,7 +11,6 @@ Ctrl-C included, goes through the same ``finally``.
 
 from __future__ import annotations
 
-import os
 import signal
 import time
 from dataclasses import dataclass

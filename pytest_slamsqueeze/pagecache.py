@@ -15,7 +15,7 @@ import mmap
 import os
 import time
 from pathlib import Path
-from typing import Iterable
+from typing import Callable, Iterable
 
 _libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
 _libc.mmap.restype = ctypes.c_void_p
@@ -26,54 +26,55 @@ _MAP_FAILED = ctypes.c_void_p(-1).value
 _PAGE = mmap.PAGESIZE
 
 
-def resident_bytes(path: str | os.PathLike[str]) -> int:
-    """Bytes of the file now in the page cache (0 for an empty or unreadable file)."""
+def _resident(fd: int) -> int:
+    size = os.fstat(fd).st_size
+    if size == 0:
+        return 0
+    addr = _libc.mmap(None, size, mmap.PROT_READ, mmap.MAP_SHARED, fd, 0)
+    if addr in (None, _MAP_FAILED):
+        return 0
+    try:
+        vec = ctypes.create_string_buffer((size + _PAGE - 1) // _PAGE)
+        if _libc.mincore(addr, size, vec) != 0:
+            return 0
+        return min(size, sum(b & 1 for b in vec.raw) * _PAGE)
+    finally:
+        _libc.munmap(addr, size)
+
+
+def _on_file(path: str | os.PathLike[str], fn: Callable[[int], int]) -> int:
     try:
         fd = os.open(path, os.O_RDONLY)
     except OSError:
         return 0
     try:
-        size = os.fstat(fd).st_size
-        if size == 0:
-            return 0
-        addr = _libc.mmap(None, size, mmap.PROT_READ, mmap.MAP_SHARED, fd, 0)
-        if addr in (None, _MAP_FAILED):
-            return 0
-        try:
-            pages = (size + _PAGE - 1) // _PAGE
-            vec = ctypes.create_string_buffer(pages)
-            if _libc.mincore(addr, size, vec) != 0:
-                return 0
-            return min(size, sum(b & 1 for b in vec.raw) * _PAGE)
-        finally:
-            _libc.munmap(addr, size)
+        return fn(fd)
     finally:
         os.close(fd)
 
 
-def _advise_out(path: Path) -> None:
+def resident_bytes(path: str | os.PathLike[str]) -> int:
+    """Bytes of the file now in the page cache (0 for an empty or unreadable file)."""
+    return _on_file(path, _resident)
+
+
+def _advise_out(fd: int) -> int:
+    """Advise the kernel to drop the file's pages; returns the bytes still resident."""
     try:
-        fd = os.open(path, os.O_RDONLY)
+        os.fdatasync(fd)  # dirty pages cannot be dropped: freshly written data would stay cached
     except OSError:
-        return
-    try:
-        try:
-            os.fdatasync(fd)  # dirty pages cannot be dropped: freshly written data would stay cached
-        except OSError:
-            pass
-        os.posix_fadvise(fd, 0, 0, os.POSIX_FADV_DONTNEED)
-    finally:
-        os.close(fd)
+        pass
+    os.posix_fadvise(fd, 0, 0, os.POSIX_FADV_DONTNEED)
+    return _resident(fd)
 
 
 def evict(paths: Iterable[str | os.PathLike[str]], tries: int = 5, pause_s: float = 0.05) -> int:
     """Drop the files from the page cache; returns the bytes still resident after ``tries`` rounds."""
-    pending = [Path(p) for p in paths]
+    pending = {Path(p): 0 for p in paths}
     for attempt in range(tries):
-        for path in pending:
-            _advise_out(path)
-        pending = [p for p in pending if resident_bytes(p) > 0]
+        if attempt:
+            time.sleep(pause_s * attempt)
+        pending = {p: left for p in pending if (left := _on_file(p, _advise_out)) > 0}
         if not pending:
             return 0
-        time.sleep(pause_s * (attempt + 1))
-    return sum(resident_bytes(p) for p in pending)
+    return sum(pending.values())

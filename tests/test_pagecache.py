@@ -7,25 +7,16 @@ from pathlib import Path
 
 import pytest
 
-from pytest_slamsqueeze import pagecache
+from pytest_slamsqueeze import caps, pagecache
 
 MIB = 1 << 20
 
 
-def fs_type(path: Path) -> str:
-    """The file system type of the longest mount point above ``path``."""
-    best, kind = "", ""
-    for line in Path("/proc/mounts").read_text().splitlines():
-        _, mnt, fstype, *_ = line.split()
-        if str(path.resolve()).startswith(mnt.rstrip("/") + "/") and len(mnt) > len(best):
-            best, kind = mnt, fstype
-    return kind
-
-
 @pytest.fixture(autouse=True)
 def _on_disk(tmp_path: Path) -> None:
-    if fs_type(tmp_path) in ("tmpfs", "ramfs"):
-        pytest.skip(f"{tmp_path} is on {fs_type(tmp_path)}: its pages are the file and cannot be evicted")
+    fstype = caps._mount_source(str(tmp_path))[1]
+    if fstype in ("tmpfs", "ramfs"):
+        pytest.skip(f"{tmp_path} is on {fstype}: its pages are the file and cannot be evicted")
 
 
 def test_written_file_is_resident_then_evicted(tmp_path: Path) -> None:
