@@ -29,7 +29,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from pytest_slamsqueeze.deadline import DeadlineIterator, VirtualClock  # noqa: E402
+from pytest_slamsqueeze.run.deadline import DeadlineIterator, VirtualClock  # noqa: E402
 
 RATE = 20.0
 CONSUMERS = {"waiting": 0.0, "overloaded": 2.5 / RATE}

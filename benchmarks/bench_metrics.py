@@ -20,8 +20,8 @@ from evo.core import metrics as evo_metrics
 from evo.core import sync as evo_sync
 from evo.core.trajectory import PoseTrajectory3D
 
-from pytest_slamsqueeze.metrics import evaluate
-from pytest_slamsqueeze.trajectory import Trajectory
+from pytest_slamsqueeze.evaluation.metrics import evaluate
+from pytest_slamsqueeze.core.trajectory import Trajectory
 
 
 def make_pair(n: int, seed: int = 0) -> tuple[Trajectory, Trajectory]:

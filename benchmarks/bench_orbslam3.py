@@ -15,7 +15,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from pytest_slamsqueeze.adapter import load_adapter
+from pytest_slamsqueeze.run.adapter import load_adapter
 from pytest_slamsqueeze.datasets import open_dataset
 from pytest_slamsqueeze.datasets.synthetic import ensure_rendered
 

@@ -16,8 +16,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from pytest_slamsqueeze.cgroups import Session
-from pytest_slamsqueeze.telemetry import GpuProbe, Sampler
+from pytest_slamsqueeze.constraints.cgroups import Session
+from pytest_slamsqueeze.run.telemetry import GpuProbe, Sampler
 
 SPIN = "import time\nwhile True:\n    time.sleep(0.001)\n"
 

@@ -37,12 +37,12 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from pytest_slamsqueeze.gpu import (GpuCapSupport, hami_cache_path, hami_env, read_shared_region,  # noqa: E402
+from pytest_slamsqueeze.constraints.gpu import (GpuCapSupport, hami_cache_path, hami_env, read_shared_region,  # noqa: E402
                                     torch_fallback_env)
 
 ALLOC_PROBE = r"""
 import json, os, sys
-from pytest_slamsqueeze.gpu import apply_torch_fallback
+from pytest_slamsqueeze.constraints.gpu import apply_torch_fallback
 applied = apply_torch_fallback()
 import torch
 out = {"fallback": applied, "total_mb": torch.cuda.mem_get_info()[1] / 2**20}
@@ -116,7 +116,7 @@ def env_with_repo(extra: dict[str, str] | None = None) -> dict[str, str]:
 def squeeze(device: str, duty: float, seconds: float, out: Path, n: int = 4096, vram_mb: int = 0,
             extra_env: dict[str, str] | None = None) -> dict:
     report = out / f"squeeze-{duty:.2f}-{os.getpid()}-{time.monotonic_ns()}.json"
-    cmd = [sys.executable, "-m", "pytest_slamsqueeze.workloads.squeezegpu", "--device", device,
+    cmd = [sys.executable, "-m", "pytest_slamsqueeze.constraints.workloads.squeezegpu", "--device", device,
            "--matmul-n", str(n), "--duty-cycle", str(duty), "--vram-mb", str(vram_mb),
            "--duration-s", str(seconds), "--report", str(report)]
     with NvmlSampler() as nv:

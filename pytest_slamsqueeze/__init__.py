@@ -12,8 +12,9 @@ from typing import Any
 
 __version__ = "0.1.0"
 _EXPORTS = {
-    "SystemAdapter": "adapter", "TrackOutput": "adapter", "assert_run": "assertions", "Cell": "results",
-    "RunResult": "results", "Scenario": "scenario", "inline": "scenario",
+    "SystemAdapter": "run.adapter", "TrackOutput": "run.adapter", "assert_run": "evaluation.assertions",
+    "Cell": "evaluation.results", "RunResult": "evaluation.results", "Scenario": "constraints.scenario",
+    "inline": "constraints.scenario",
 }
 __all__ = sorted(_EXPORTS) + ["__version__"]
 

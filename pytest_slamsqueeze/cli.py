@@ -10,12 +10,12 @@ import importlib
 import sys
 
 COMMANDS = {
-    "deadline-sim": ("pytest_slamsqueeze.deadline:sim_main", "simulate the deadline iterator on stdin"),
+    "deadline-sim": ("pytest_slamsqueeze.run.deadline:sim_main", "simulate the deadline iterator on stdin"),
     "synth": ("pytest_slamsqueeze.datasets.synthetic:synth_main", "render a synthetic ASL stereo+IMU sequence"),
-    "eval": ("pytest_slamsqueeze.metrics:eval_main", "ATE and SPE of a trajectory against ground truth"),
-    "report": ("pytest_slamsqueeze.report:report_main", "re-render tables and plots from a results folder"),
-    "cleanup": ("pytest_slamsqueeze.cgroups:cleanup_main", "remove stale cgroups and workloads of dead sessions"),
-    "run": ("pytest_slamsqueeze.runner:main", "run one run spec (the runner process)"),
+    "eval": ("pytest_slamsqueeze.evaluation.metrics:eval_main", "ATE and SPE of a trajectory against ground truth"),
+    "report": ("pytest_slamsqueeze.reporting.report:report_main", "re-render tables and plots from a results folder"),
+    "cleanup": ("pytest_slamsqueeze.constraints.cgroups:cleanup_main", "remove stale cgroups and workloads of dead sessions"),
+    "run": ("pytest_slamsqueeze.run.runner:main", "run one run spec (the runner process)"),
 }
 
 

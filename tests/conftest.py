@@ -7,7 +7,7 @@ from typing import Iterator
 
 import pytest
 
-from pytest_slamsqueeze import cgroups as cg
+from pytest_slamsqueeze.constraints import cgroups as cg
 
 
 @pytest.fixture(scope="session")

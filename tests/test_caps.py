@@ -18,7 +18,7 @@ from typing import Iterator
 
 import pytest
 
-from pytest_slamsqueeze import caps, cgroups as cg, pagecache
+from pytest_slamsqueeze.constraints import caps, cgroups as cg, pagecache
 
 MIB = 1 << 20
 # n processes that spin until killed; processes, not threads, so the GIL cannot hide a core

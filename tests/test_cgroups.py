@@ -18,7 +18,7 @@ from typing import Iterator
 
 import pytest
 
-from pytest_slamsqueeze import cgroups as cg
+from pytest_slamsqueeze.constraints import cgroups as cg
 
 SPIN = "while True: pass"
 OURS: set[str] = set()  # every session id a test here made, real or faked
@@ -138,13 +138,13 @@ def test_preexec_joins_before_exec(session: cg.Session) -> None:
 def test_kill_all_kills_children_and_grandchildren(session: cg.Session) -> None:
     g = session.group("workload-0")
     p = subprocess.Popen(["sh", "-c", "sleep 300 & sleep 300 & sleep 300 & wait"], preexec_fn=g.preexec())
-    assert cg._wait_for(lambda: len(g.pids()) == 4, 5)
+    assert cg.tree._wait_for(lambda: len(g.pids()) == 4, 5)
     pids = g.pids()
     killed = g.kill_all()
     assert sorted(killed) == sorted(pids)
     assert g.pids() == []
     assert p.wait(timeout=5) == -signal.SIGKILL
-    assert cg._wait_for(lambda: not any(alive(x) for x in pids), 5)
+    assert cg.tree._wait_for(lambda: not any(alive(x) for x in pids), 5)
 
 
 def test_kill_all_kills_a_frozen_group(session: cg.Session) -> None:
@@ -230,7 +230,7 @@ def test_context_manager_cleans_up_on_exception(backend: cg.Backend) -> None:
 def test_atexit_closes_the_session_of_an_exiting_interpreter(backend: cg.Backend) -> None:
     code = textwrap.dedent("""
         import subprocess
-        from pytest_slamsqueeze import cgroups as cg
+        from pytest_slamsqueeze.constraints import cgroups as cg
         s = cg.Session()
         p = subprocess.Popen(["sleep", "300"], preexec_fn=s.group("slam").preexec(), start_new_session=True)
         print(s.id, p.pid, flush=True)
@@ -238,7 +238,7 @@ def test_atexit_closes_the_session_of_an_exiting_interpreter(backend: cg.Backend
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=30)
     sid, pid = out.stdout.split()
     OURS.add(sid)
-    assert cg._wait_for(lambda: not alive(int(pid)), 5)
+    assert cg.tree._wait_for(lambda: not alive(int(pid)), 5)
     assert all(not os.path.exists(os.path.join(t, sid)) for t in backend.tree_dirs().values())
 
 
@@ -275,7 +275,7 @@ def test_remove_stale_after_kill_9_of_the_owner(backend: cg.Backend) -> None:
     """The real thing: an owner killed with SIGKILL leaves its runner running in its groups."""
     code = textwrap.dedent("""
         import subprocess, time
-        from pytest_slamsqueeze import cgroups as cg
+        from pytest_slamsqueeze.constraints import cgroups as cg
         s = cg.Session()
         p = subprocess.Popen(["sleep", "300"], preexec_fn=s.group("slam").preexec(), start_new_session=True)
         print(s.id, p.pid, flush=True)
@@ -290,7 +290,7 @@ def test_remove_stale_after_kill_9_of_the_owner(backend: cg.Backend) -> None:
     assert sid in cg.stale_sessions(backend)
     messages = cg.remove_stale(backend)
     assert any(sid in m and pid in m for m in messages), messages
-    assert cg._wait_for(lambda: not alive(int(pid)), 5)
+    assert cg.tree._wait_for(lambda: not alive(int(pid)), 5)
     assert all(not os.path.exists(os.path.join(t, sid)) for t in backend.tree_dirs().values())
 
 

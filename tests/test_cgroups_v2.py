@@ -22,7 +22,7 @@ from pathlib import Path
 
 import pytest
 
-from pytest_slamsqueeze import caps, cgroups as cg
+from pytest_slamsqueeze.constraints import caps, cgroups as cg
 
 CONTROLLERS = "cpuset cpu io memory pids"
 

@@ -15,7 +15,7 @@ import psutil
 import pytest
 
 pytest.importorskip("pyorbslam3", reason="pyorbslam3 is not installed")
-cgroups = pytest.importorskip("pytest_slamsqueeze.cgroups")
+cgroups = pytest.importorskip("pytest_slamsqueeze.constraints.cgroups")
 
 TEST_FILE = """
 import pytest
@@ -37,7 +37,7 @@ def runners(results: Path) -> list[psutil.Process]:
     found = []
     for p in psutil.process_iter(["cmdline", "cwd"]):
         cmd = " ".join(p.info["cmdline"] or [])
-        if ("pytest_slamsqueeze.runner" in cmd and str(results) in cmd) or (
+        if ("pytest_slamsqueeze.run.runner" in cmd and str(results) in cmd) or (
                 "stress-ng" in cmd and str(results) in (p.info["cwd"] or "")):
             found.append(p)
     return found

@@ -22,11 +22,11 @@ import numpy as np
 import psutil
 import pytest
 
-from pytest_slamsqueeze import cgroups as cg
-from pytest_slamsqueeze.workloads import WorkloadContext, WorkloadError, create
-from pytest_slamsqueeze.workloads import cotenant
-from pytest_slamsqueeze.workloads.cotenant import CoTenant
-from pytest_slamsqueeze.workloads.process import SpecError
+from pytest_slamsqueeze.constraints import cgroups as cg
+from pytest_slamsqueeze.constraints.workloads import WorkloadContext, WorkloadError, create
+from pytest_slamsqueeze.constraints.workloads import cotenant
+from pytest_slamsqueeze.constraints.workloads.cotenant import CoTenant
+from pytest_slamsqueeze.constraints.workloads.process import SpecError
 
 TUM_RPY = "tum/rgbd_dataset_freiburg1_rpy"
 
@@ -147,7 +147,7 @@ def test_flow_on_a_fake_folder(session: cg.Session, tmp_path: Path, fake_tum: Pa
 def test_stats_are_written_while_it_runs(tmp_path: Path, fake_tum: Path) -> None:
     """The file is replaced about once a second and always parses: a reader never sees half of it."""
     stats = tmp_path / "s.json"
-    proc = subprocess.Popen([sys.executable, "-m", "pytest_slamsqueeze.workloads.cotenant",
+    proc = subprocess.Popen([sys.executable, "-m", "pytest_slamsqueeze.constraints.workloads.cotenant",
                              "--dataset", f"tum:{fake_tum}", "--count", "10", "--stats", str(stats)],
                             stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     try:
@@ -171,7 +171,7 @@ def test_stats_are_written_while_it_runs(tmp_path: Path, fake_tum: Path) -> None
 def test_it_leaves_when_its_parent_dies(session: cg.Session, tmp_path: Path, fake_tum: Path) -> None:
     group = session.group("w-orphan")
     stats = tmp_path / "s.json"
-    cmd = (f"{sys.executable} -m pytest_slamsqueeze.workloads.cotenant --dataset tum:{fake_tum} "
+    cmd = (f"{sys.executable} -m pytest_slamsqueeze.constraints.workloads.cotenant --dataset tum:{fake_tum} "
            f"--stats {stats} & echo $!; sleep 1.5")
     parent = subprocess.Popen(["bash", "-c", cmd], stdout=subprocess.PIPE, text=True, preexec_fn=group.preexec())
     child = int(parent.stdout.readline())
@@ -188,7 +188,7 @@ def test_sam3_without_the_package_says_what_is_missing(tmp_path: Path, fake_tum:
         create({"kind": "cotenant", "model": "sam3", "prompt": "chair"}, "seg", ctx)
     assert "facebookresearch/sam3" in str(err.value)
     stats = tmp_path / "s.json"
-    proc = subprocess.run([sys.executable, "-m", "pytest_slamsqueeze.workloads.cotenant", "--dataset",
+    proc = subprocess.run([sys.executable, "-m", "pytest_slamsqueeze.constraints.workloads.cotenant", "--dataset",
                            f"tum:{fake_tum}", "--stats", str(stats), "--model", "sam3", "--prompt", "chair"],
                           capture_output=True, text=True, timeout=30)
     assert proc.returncode == cotenant.EXIT_UNAVAILABLE
@@ -228,7 +228,7 @@ def test_it_needs_the_runs_dataset(tmp_path: Path) -> None:
 
 def test_a_bad_dataset_is_reported(tmp_path: Path) -> None:
     stats = tmp_path / "s.json"
-    proc = subprocess.run([sys.executable, "-m", "pytest_slamsqueeze.workloads.cotenant", "--dataset",
+    proc = subprocess.run([sys.executable, "-m", "pytest_slamsqueeze.constraints.workloads.cotenant", "--dataset",
                            f"tum:{tmp_path / 'missing'}", "--stats", str(stats)],
                           capture_output=True, text=True, timeout=30)
     assert proc.returncode == 2 and "dataset folder not found" in proc.stderr

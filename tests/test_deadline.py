@@ -19,7 +19,7 @@ from pathlib import Path
 
 import pytest
 
-from pytest_slamsqueeze.deadline import (
+from pytest_slamsqueeze.run.deadline import (
     POLICIES,
     DeadlineIterator,
     Delivery,

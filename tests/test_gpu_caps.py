@@ -20,8 +20,8 @@ from pathlib import Path
 
 import pytest
 
-from pytest_slamsqueeze import gpu
-from pytest_slamsqueeze.gpu import (GPU_CAP_REPORT_ENV, TORCH_CAP_MB_ENV, TORCH_FRACTION_ENV, GpuCapError,
+from pytest_slamsqueeze.constraints import gpu
+from pytest_slamsqueeze.constraints.gpu import (GPU_CAP_REPORT_ENV, TORCH_CAP_MB_ENV, TORCH_FRACTION_ENV, GpuCapError,
                                     GpuCapSupport, GpuDevice, apply_torch_fallback, check_hami_lib,
                                     clean_hami_lock, gpu_reason, hami_env, read_back, read_shared_region,
                                     torch_fallback_env)

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pytest_slamsqueeze.metrics import (
+from pytest_slamsqueeze.evaluation.metrics import (
     Alignment,
     AlignmentError,
     associate,
@@ -27,7 +27,7 @@ from pytest_slamsqueeze.metrics import (
     spe,
     umeyama,
 )
-from pytest_slamsqueeze.trajectory import (
+from pytest_slamsqueeze.core.trajectory import (
     Trajectory,
     quat_wxyz_to_rotation,
     read_euroc_csv,

@@ -15,13 +15,13 @@ from pathlib import Path
 import psutil
 import pytest
 
-from pytest_slamsqueeze.adapter import load_adapter
+from pytest_slamsqueeze.run.adapter import load_adapter
 from pytest_slamsqueeze.datasets import open_dataset
-from pytest_slamsqueeze.orchestrator import Orchestrator, RunContext
-from pytest_slamsqueeze.spec import DatasetSpec, DeadlineSpec, Phase, RunSpec, SystemSpec
+from pytest_slamsqueeze.run.orchestrator import Orchestrator, RunContext
+from pytest_slamsqueeze.core.spec import DatasetSpec, DeadlineSpec, Phase, RunSpec, SystemSpec
 
 pytest.importorskip("pyorbslam3", reason="pyorbslam3 is not installed")
-cgroups = pytest.importorskip("pytest_slamsqueeze.cgroups")
+cgroups = pytest.importorskip("pytest_slamsqueeze.constraints.cgroups")
 
 FRAMES = 90
 sys.path.insert(0, str(Path(__file__).parent))

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from pytest_slamsqueeze import caps, pagecache
+from pytest_slamsqueeze.constraints import caps, pagecache
 
 MIB = 1 << 20
 

@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from pytest_slamsqueeze import plots, report
+from pytest_slamsqueeze.reporting import plots, report
 
 RATE = 30.0
 FRAMES = 60

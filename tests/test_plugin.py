@@ -110,7 +110,7 @@ def test_precedence_marker_over_cli_over_env_over_ini(pytester, monkeypatch, tum
 
 def test_missing_system_and_unsupported_sensor_skip_with_the_reason(pytester, tum_arg):
     _write(pytester, """
-        from pytest_slamsqueeze.adapter import SystemAdapter
+        from pytest_slamsqueeze.run.adapter import SystemAdapter
 
         class Absent(SystemAdapter):
             name = "absent"

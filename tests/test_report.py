@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from pytest_slamsqueeze.results import Cell, RunResult
+from pytest_slamsqueeze.evaluation.results import Cell, RunResult
 
 
 def run(rid: str, ok: bool, loss: float, ate: float | None = None, spe: float | None = None, k: int = 0) -> RunResult:
@@ -77,7 +77,7 @@ def test_report_refuses_a_folder_that_is_not_a_results_folder(tmp_path):
 def test_xunit2_gets_each_cells_properties_on_the_suite(tmp_path):
     from _pytest.junitxml import xml_key
 
-    from pytest_slamsqueeze import junit
+    from pytest_slamsqueeze.surface import junit
 
     folder = write_folder(tmp_path)
     for path in (folder / "cells").glob("*.json"):

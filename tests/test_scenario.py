@@ -11,8 +11,8 @@ from pathlib import Path
 
 import pytest
 
-from pytest_slamsqueeze import scenario
-from pytest_slamsqueeze.scenario import Scenario, ScenarioError, ScenarioPhase
+from pytest_slamsqueeze.constraints import scenario
+from pytest_slamsqueeze.constraints.scenario import Scenario, ScenarioError, ScenarioPhase
 
 SUITE = Path(__file__).resolve().parent.parent / "suites" / "scenarios"
 

@@ -22,11 +22,11 @@ from pathlib import Path
 import psutil
 import pytest
 
-from pytest_slamsqueeze.gpu import GpuCapSupport
-from pytest_slamsqueeze.workloads import WorkloadContext, WorkloadError, create
-from pytest_slamsqueeze.workloads.squeezegpu import DutyCycler, SpecError, main, percentile
+from pytest_slamsqueeze.constraints.gpu import GpuCapSupport
+from pytest_slamsqueeze.constraints.workloads import WorkloadContext, WorkloadError, create
+from pytest_slamsqueeze.constraints.workloads.squeezegpu import DutyCycler, SpecError, main, percentile
 
-MODULE = "pytest_slamsqueeze.workloads.squeezegpu"
+MODULE = "pytest_slamsqueeze.constraints.workloads.squeezegpu"
 HAVE_TORCH = importlib.util.find_spec("torch") is not None
 
 

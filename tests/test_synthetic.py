@@ -20,7 +20,7 @@ from scipy.spatial.transform import Rotation
 
 from pytest_slamsqueeze.datasets import open_dataset
 from pytest_slamsqueeze.datasets.synthetic import Params, Renderer, ensure_rendered, frame_stamps_ns, render, synth_main
-from pytest_slamsqueeze.trajectory import quat_wxyz_to_rotation
+from pytest_slamsqueeze.core.trajectory import quat_wxyz_to_rotation
 
 SMALL = dict(frames=30, width=188, height=120)
 
@@ -252,7 +252,7 @@ def _ate_se3(gt, est) -> float:
 
 def test_orbslam3_stereo_tracks_the_rendered_sequence(tmp_path):
     pytest.importorskip("pyorbslam3", reason="pyorbslam3 is not installed")
-    from pytest_slamsqueeze.trajectory import read_tum
+    from pytest_slamsqueeze.core.trajectory import read_tum
 
     root = render(tmp_path / "seq", frames=200, seed=0)
     # in a subprocess: ORB-SLAM3 kills its whole process on a bad vocabulary or settings file

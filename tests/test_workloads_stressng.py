@@ -18,10 +18,10 @@ from typing import Iterator
 import psutil
 import pytest
 
-from pytest_slamsqueeze import cgroups as cg
-from pytest_slamsqueeze.workloads import WorkloadContext, WorkloadError, create
-from pytest_slamsqueeze.workloads import stressng
-from pytest_slamsqueeze.workloads.stressng import SpecError, StressNg
+from pytest_slamsqueeze.constraints import cgroups as cg
+from pytest_slamsqueeze.constraints.workloads import WorkloadContext, WorkloadError, create
+from pytest_slamsqueeze.constraints.workloads import stressng
+from pytest_slamsqueeze.constraints.workloads.stressng import SpecError, StressNg
 
 MiB = 1 << 20
 SEEN_PIDS: set[int] = set()  # every process a test here started, checked at the end

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from .base import Calibration, CameraModel, DatasetError, FrameRef, ImuModel, Sequence, SENSORS
+from pytest_slamsqueeze.datasets.base import Calibration, CameraModel, DatasetError, FrameRef, ImuModel, Sequence, SENSORS
 
 KINDS = ("euroc", "tum", "kitti", "synthetic")
 
@@ -22,15 +22,15 @@ def open_dataset(kind: str, path: str | Path) -> Sequence:
     """Open the sequence at ``path``; raises DatasetError naming what is missing or malformed."""
     path = Path(path).expanduser()
     if kind in ("euroc", "synthetic"):
-        from .euroc import EurocSequence
+        from pytest_slamsqueeze.datasets.euroc import EurocSequence
 
         return EurocSequence(path, kind=kind)
     if kind == "tum":
-        from .tum import TumSequence
+        from pytest_slamsqueeze.datasets.tum import TumSequence
 
         return TumSequence(path)
     if kind == "kitti":
-        from .kitti import KittiSequence
+        from pytest_slamsqueeze.datasets.kitti import KittiSequence
 
         return KittiSequence(path)
     raise DatasetError(f"unknown dataset kind {kind!r} (expected one of {', '.join(KINDS)})")

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from ..trajectory import Trajectory
+from pytest_slamsqueeze.core.trajectory import Trajectory
 
 SENSORS = ("mono", "stereo", "rgbd", "mono-inertial", "stereo-inertial", "rgbd-inertial")
 
@@ -146,7 +146,7 @@ class StereoSequence(Sequence):
 
 def read_groundtruth(path: Path, reader: Any, *args: Any) -> Trajectory:
     """``reader(path, *args)``, with a missing or malformed file reported as a DatasetError."""
-    from ..trajectory import TrajectoryFormatError
+    from pytest_slamsqueeze.core.trajectory import TrajectoryFormatError
 
     if not Path(path).is_file():
         raise DatasetError(f"ground truth not found: {path}")
@@ -232,7 +232,7 @@ def transform_trajectory(traj: Trajectory, T_BS: np.ndarray) -> Trajectory:
     must be taken against the camera's ground truth: a 6 cm lever arm on a
     rotating rig is otherwise centimetres of error no alignment removes.
     """
-    from ..trajectory import quat_wxyz_to_rotation, rotation_to_quat_wxyz
+    from pytest_slamsqueeze.core.trajectory import quat_wxyz_to_rotation, rotation_to_quat_wxyz
 
     if len(traj) == 0:
         return Trajectory.empty()

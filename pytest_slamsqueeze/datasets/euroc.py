@@ -20,8 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..trajectory import Trajectory, read_euroc_csv
-from .base import (
+from pytest_slamsqueeze.core.trajectory import Trajectory, read_euroc_csv
+from pytest_slamsqueeze.datasets.base import (
     Calibration,
     CameraModel,
     DatasetError,

@@ -15,8 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..trajectory import Trajectory, read_kitti
-from .base import (Calibration, CameraModel, DatasetError, FrameRef, StereoSequence, index_lines, read_groundtruth,
+from pytest_slamsqueeze.core.trajectory import Trajectory, read_kitti
+from pytest_slamsqueeze.datasets.base import (Calibration, CameraModel, DatasetError, FrameRef, StereoSequence, index_lines, read_groundtruth,
                    read_image, require)
 
 RATE_HZ = 10.0

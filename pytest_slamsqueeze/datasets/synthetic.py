@@ -485,7 +485,7 @@ def continuous_quaternions(q: np.ndarray) -> np.ndarray:
 
 def truth_rows(renderer: Renderer, stamps_ns: np.ndarray, imu_ns: np.ndarray, biases: np.ndarray) -> np.ndarray:
     """ASL ground truth (p, q_wxyz, v, b_w, b_a) at ``stamps_ns``; biases interpolated from the IMU's."""
-    from ..trajectory import rotation_to_quat_wxyz
+    from pytest_slamsqueeze.core.trajectory import rotation_to_quat_wxyz
 
     m = renderer.motion
     t = seconds(stamps_ns)

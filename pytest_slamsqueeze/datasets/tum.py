@@ -21,8 +21,8 @@ from typing import Any
 
 import numpy as np
 
-from ..trajectory import Trajectory, read_tum
-from .base import (
+from pytest_slamsqueeze.core.trajectory import Trajectory, read_tum
+from pytest_slamsqueeze.datasets.base import (
     Calibration,
     CameraModel,
     DatasetError,

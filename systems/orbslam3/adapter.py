@@ -25,9 +25,9 @@ from typing import Any, Iterator
 
 import numpy as np
 
-from pytest_slamsqueeze.adapter import SystemAdapter, TrackOutput
+from pytest_slamsqueeze.run.adapter import SystemAdapter, TrackOutput
 from pytest_slamsqueeze.datasets.base import Calibration, FrameRef, Sequence
-from pytest_slamsqueeze.trajectory import Trajectory, quat_wxyz_to_rotation, read_tum, rotation_to_quat_wxyz, write_tum
+from pytest_slamsqueeze.core.trajectory import Trajectory, quat_wxyz_to_rotation, read_tum, rotation_to_quat_wxyz, write_tum
 
 from . import settings as settings_mod
 from . import vocabulary

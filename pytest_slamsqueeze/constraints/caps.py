@@ -28,7 +28,7 @@ from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from typing import Any, Generic, Mapping, TypeVar
 
-from .cgroups import V1_UNLIMITED, CgroupUnavailable, Group
+from pytest_slamsqueeze.constraints.cgroups import V1_UNLIMITED, CgroupUnavailable, Group
 
 PERIOD_US = 100_000
 MIN_QUOTA_US = 1_000  # the kernel refuses smaller cfs quotas

@@ -17,17 +17,18 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
-from . import metrics, pagecache
-from .caps import CapNotApplied, CapSet, CapUnavailable, binding, compete_as_tasks, oom_kills, pin_cpus
-from .cgroups import CgroupError, Group
-from .cgroups import Session as CgroupSession
-from .datasets.base import FrameRef, Sequence
-from .results import RunResult, read_events, write_droplog
-from .runtime import LocalRuntime, Runtime
-from .spec import Phase, RunSpec
-from .telemetry import GpuProbe, ProcessTree, Sampler
-from .trajectory import Trajectory, quat_wxyz_to_rotation, read_tum, rotation_to_quat_wxyz, write_tum
-from .workloads import Workload, WorkloadContext, WorkloadError, create
+from pytest_slamsqueeze.evaluation import metrics
+from pytest_slamsqueeze.constraints import pagecache
+from pytest_slamsqueeze.constraints.caps import CapNotApplied, CapSet, CapUnavailable, binding, compete_as_tasks, oom_kills, pin_cpus
+from pytest_slamsqueeze.constraints.cgroups import CgroupError, Group
+from pytest_slamsqueeze.constraints.cgroups import Session as CgroupSession
+from pytest_slamsqueeze.datasets.base import FrameRef, Sequence
+from pytest_slamsqueeze.evaluation.results import RunResult, read_events, write_droplog
+from pytest_slamsqueeze.run.runtime import LocalRuntime, Runtime
+from pytest_slamsqueeze.core.spec import Phase, RunSpec
+from pytest_slamsqueeze.run.telemetry import GpuProbe, ProcessTree, Sampler
+from pytest_slamsqueeze.core.trajectory import Trajectory, quat_wxyz_to_rotation, read_tum, rotation_to_quat_wxyz, write_tum
+from pytest_slamsqueeze.constraints.workloads import Workload, WorkloadContext, WorkloadError, create
 
 
 @dataclass

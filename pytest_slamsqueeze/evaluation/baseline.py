@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from .results import Cell
+from pytest_slamsqueeze.evaluation.results import Cell
 
 METRICS = (("loss", "frame_loss_pct", "%", True), ("ate", "ate_m", "m", True), ("spe", "spe_m", "m", True),
            ("poses", "poses", "", False))  # (tolerance key, attribute, unit, higher is worse)

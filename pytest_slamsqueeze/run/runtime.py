@@ -83,7 +83,7 @@ class LocalRuntime:
         full_env.update(env)
         full_env.setdefault("PYTHONUNBUFFERED", "1")
         popen = subprocess.Popen(
-            [self.python, "-m", "pytest_slamsqueeze.runner", str(spec_path)],
+            [self.python, "-m", "pytest_slamsqueeze.run.runner", str(spec_path)],
             stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
             env=full_env, cwd=str(out_dir), preexec_fn=preexec, start_new_session=True,
         )

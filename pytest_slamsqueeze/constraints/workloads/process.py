@@ -17,7 +17,7 @@ from typing import Any, Callable
 
 import psutil
 
-from .base import WorkloadContext, WorkloadError
+from pytest_slamsqueeze.constraints.workloads.base import WorkloadContext, WorkloadError
 
 STOP_GRACE_S = 3.0
 

@@ -20,8 +20,8 @@ import subprocess
 from typing import Any
 
 
-from .base import WorkloadContext, WorkloadError
-from .process import ProcessWorkload, SpecError, reject_unknown, spec_int
+from pytest_slamsqueeze.constraints.workloads.base import WorkloadContext, WorkloadError
+from pytest_slamsqueeze.constraints.workloads.process import ProcessWorkload, SpecError, reject_unknown, spec_int
 
 STRESS_NG = "stress-ng"
 DEFAULT_TIMEOUT_S = 3600

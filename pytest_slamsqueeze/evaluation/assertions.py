@@ -10,7 +10,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from .results import Cell, RunResult
+from pytest_slamsqueeze.evaluation.results import Cell, RunResult
 
 THRESHOLDS = ("max_frame_loss_pct", "min_poses", "max_ate_m", "max_spe_m")
 

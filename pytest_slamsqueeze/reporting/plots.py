@@ -30,8 +30,8 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
 from matplotlib.transforms import blended_transform_factory
 
-from .report import tables
-from .results import FrameEvents, read_events
+from pytest_slamsqueeze.reporting.tables import tables
+from pytest_slamsqueeze.evaluation.results import FrameEvents, read_events
 
 GAP_FRAMES = 2.5  # an estimate is not drawn across more than this many frame intervals without a pose
 SHADE_FRAMES = 10.0  # ...and a stretch this long without one is shaded (see plot_trajectory)
@@ -509,9 +509,9 @@ class TrajectoryData:
 def _align_here(gt: np.ndarray, est: np.ndarray, sensor: str) -> np.ndarray | None:
     """The estimate aligned onto ground truth as the metrics do, for runs written before
     ``trajectory_aligned.txt`` existed; None when it cannot be aligned."""
-    from .adapter import alignment_for
-    from .metrics import evaluate
-    from .trajectory import Trajectory
+    from pytest_slamsqueeze.run.adapter import alignment_for
+    from pytest_slamsqueeze.evaluation.metrics import evaluate
+    from pytest_slamsqueeze.core.trajectory import Trajectory
 
     def traj(a: np.ndarray) -> Trajectory:
         return Trajectory(a[:, 0], a[:, 1:4], a[:, [7, 4, 5, 6]])

@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .trajectory import Trajectory, TrajectoryFormatError, read_stamps, read_trajectory
+from pytest_slamsqueeze.core.trajectory import Trajectory, TrajectoryFormatError, read_stamps, read_trajectory
 
 ALIGNMENTS = ("se3", "sim3", "none")
 EVO_MAX_DIFF = 0.01  # evo's default --t_max_diff

@@ -20,16 +20,16 @@ from typing import Any, Iterator
 
 import pytest
 
-from . import junit
-from . import options as opts
-from .adapter import alignment_for, known_systems, load_adapter
-from .datasets import DatasetError, Sequence, open_dataset
-from .host import Host
-from .matrix import MatrixPoint
-from .orchestrator import Orchestrator, RunContext
-from .results import Cell, RunResult
-from .scenario import Scenario
-from .spec import DatasetSpec, DeadlineSpec, RunSpec, SystemSpec
+from pytest_slamsqueeze.surface import junit
+from pytest_slamsqueeze.surface import options as opts
+from pytest_slamsqueeze.run.adapter import alignment_for, known_systems, load_adapter
+from pytest_slamsqueeze.datasets import DatasetError, Sequence, open_dataset
+from pytest_slamsqueeze.surface.host import Host
+from pytest_slamsqueeze.surface.matrix import MatrixPoint
+from pytest_slamsqueeze.run.orchestrator import Orchestrator, RunContext
+from pytest_slamsqueeze.evaluation.results import Cell, RunResult
+from pytest_slamsqueeze.constraints.scenario import Scenario
+from pytest_slamsqueeze.core.spec import DatasetSpec, DeadlineSpec, RunSpec, SystemSpec
 
 STASH: pytest.StashKey["SqueezeSession"] = pytest.StashKey()
 
@@ -77,7 +77,7 @@ class SqueezeSession:
         self.baseline_dir = Path(self.settings["baselines"] or config.rootpath / ".slamsqueeze" / "baselines")
         self._baseline: dict[str, Any] | None = None
         if self.settings["compare"]:
-            from . import baseline
+            from pytest_slamsqueeze.evaluation import baseline
 
             try:
                 self._baseline = baseline.load(self.baseline_dir, self.settings["compare"])
@@ -113,7 +113,7 @@ class SqueezeSession:
         return opts.parse_dataset(text, self.settings["data-root"], source="slam marker dataset")
 
     def load_scenario(self, path: str | Path) -> Scenario:
-        from . import scenario as scenario_mod
+        from pytest_slamsqueeze.constraints import scenario as scenario_mod
 
         load = getattr(scenario_mod, "load", None)
         if load is None:
@@ -139,7 +139,7 @@ class SqueezeSession:
         """``synthetic:embedded`` is rendered once into the cache (500 frames, seed 0)."""
         if not (kind == "synthetic" and path == opts.EMBEDDED):
             return Path(path)
-        from .datasets.synthetic import ensure_rendered
+        from pytest_slamsqueeze.datasets.synthetic import ensure_rendered
 
         out = self.cache_dir / "synthetic" / "embedded-seed0-500"
         out.parent.mkdir(parents=True, exist_ok=True)
@@ -154,8 +154,8 @@ class SqueezeSession:
     # -- runs ----------------------------------------------------------------------
     def orchestrator(self) -> Orchestrator:
         if self._orchestrator is None:
-            from .cgroups import CgroupUnavailable
-            from .cgroups import Session as CgroupSession
+            from pytest_slamsqueeze.constraints.cgroups import CgroupUnavailable
+            from pytest_slamsqueeze.constraints.cgroups import Session as CgroupSession
 
             try:
                 self._cg = CgroupSession()
@@ -168,7 +168,7 @@ class SqueezeSession:
         """With --squeeze-cpusets under xdist: this worker's own cores."""
         if not (self.settings["cpusets"] and self.worker_id is not None):
             return None
-        from .caps import partition_cpus
+        from pytest_slamsqueeze.constraints.caps import partition_cpus
 
         index = int(self.worker_id.lstrip("gw") or 0)
         try:
@@ -296,7 +296,7 @@ class SqueezeSession:
             pytest.skip(reason)
         cell = self.run_cell(point, node.nodeid, labels)
         if self._baseline is not None:
-            from . import baseline
+            from pytest_slamsqueeze.evaluation import baseline
 
             cmp = baseline.compare(cell, self._baseline.get(cell.uid), self.settings["tolerance"])
             cell.labels["comparison"] = cmp.to_dict()
@@ -321,7 +321,7 @@ class SqueezeSession:
     def start_controller(self, config: pytest.Config) -> None:
         """Remove what a killed earlier session left behind, and put host facts into JUnit."""
         try:
-            from .cgroups import CgroupUnavailable, remove_stale
+            from pytest_slamsqueeze.constraints.cgroups import CgroupUnavailable, remove_stale
 
             self.messages += remove_stale()
         except (CgroupUnavailable, OSError) as exc:
@@ -342,7 +342,7 @@ class SqueezeSession:
             tr.write_line(f"slamsqueeze: {message}" if not message.startswith("slamsqueeze") else message)
         if not (self.results_dir / "cells").is_dir():
             return
-        from . import report
+        from pytest_slamsqueeze.reporting import report
 
         written = report.write_all(self.results_dir)
         tr.section("slamsqueeze results")
@@ -362,7 +362,7 @@ class SqueezeSession:
         tr.write_line(f"results: {self.results_dir} ({len(written)} report files)")
 
     def _summarise_comparisons(self, tr: Any) -> None:
-        from . import report
+        from pytest_slamsqueeze.reporting import report
 
         cells = [c for c in report.load_cells(self.results_dir) if c.get("labels", {}).get("comparison")]
         if self.settings["compare"] and cells:
@@ -375,7 +375,7 @@ class SqueezeSession:
                 for line in cmp["lines"]:
                     tr.write_line(f"    {line.strip()}")
         if self.settings["save"]:
-            from . import baseline
+            from pytest_slamsqueeze.evaluation import baseline
 
             path = baseline.save(report.load_cells(self.results_dir), self.baseline_dir, self.settings["save"])
             tr.write_line(f"saved baseline {self.settings['save']!r}: {path}")

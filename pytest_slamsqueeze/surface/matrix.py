@@ -17,7 +17,7 @@ from typing import Any
 
 import pytest
 
-from .scenario import CAP_KEYS, Scenario, ScenarioError, inline
+from pytest_slamsqueeze.constraints.scenario import CAP_KEYS, Scenario, ScenarioError, inline
 
 DEFAULT_SENSOR = {"tum": "rgbd"}  # every other kind: stereo
 RUN_OVERRIDES = ("repeats", "rate", "capacity", "policy", "warmup", "frames", "first_frame", "timeout",
@@ -133,7 +133,7 @@ def build(metafunc: pytest.Metafunc, systems: list[str], datasets: list[tuple[st
         chosen = systems
     else:
         chosen = [s for s in _as_list(marker_systems)]
-        from .adapter import known_systems
+        from pytest_slamsqueeze.run.adapter import known_systems
 
         known = known_systems()
         for name in chosen:

@@ -12,7 +12,7 @@ host runs:
   is the same relative path in each of them.
 
 Ownership (which session a tree belongs to, and removing the trees of dead
-sessions) is ``cgroup_sessions``; its names are re-exported here.
+sessions) is ``sessions`` beside this module.
 
 All file access goes through ``CgroupFS`` so tests can point the backend at a
 faked cgroupfs (a plain directory tree) and model what the kernel does on
@@ -36,8 +36,8 @@ V1_CONTROLLERS = ("cpu", "cpuacct", "memory", "blkio", "freezer", "pids", "cpuse
 V2_CONTROLLERS = ("cpu", "memory", "io", "pids", "cpuset")
 UNIFIED = "unified"  # the one hierarchy key of a v2 backend
 
-_SESSION_RE = re.compile(r"^s(\d+)-(\d+)(?:-\d+)?$")
-_NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
+SESSION_RE = re.compile(r"^s(\d+)-(\d+)(?:-\d+)?$")
+NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
 # v1 reports "no limit" as the largest page-aligned 64-bit value.
 V1_UNLIMITED = 1 << 62
 
@@ -299,7 +299,7 @@ class Group(ABC):
         """Processes in the group (union over hierarchies; with sub-groups if recursive)."""
         dirs = sorted(set(self.paths.values()))
         if recursive:
-            return _pids_below(self.fs, dirs)
+            return pids_below(self.fs, dirs)
         found: set[int] = set()
         for d in dirs:
             try:
@@ -363,8 +363,8 @@ class Group(ABC):
             self.kill_all(timeout=timeout)
         deadline = time.monotonic() + timeout
         for d in sorted(set(self.paths.values())):
-            for sub in reversed(_walk_dirs(self.fs, d)):
-                _rmdir_retry(self.fs, sub, deadline)
+            for sub in reversed(walk_dirs(self.fs, d)):
+                rmdir_retry(self.fs, sub, deadline)
         self.removed = True
 
 
@@ -375,10 +375,10 @@ def _sigkill(pid: int) -> None:
         pass
 
 
-def _pids_below(fs: CgroupFS, dirs: list[str]) -> list[int]:
+def pids_below(fs: CgroupFS, dirs: list[str]) -> list[int]:
     found: set[int] = set()
     for top in dirs:
-        for d in _walk_dirs(fs, top):
+        for d in walk_dirs(fs, top):
             try:
                 found.update(int(x) for x in fs.read(os.path.join(d, "cgroup.procs")).split())
             except OSError:
@@ -395,7 +395,7 @@ def kill_tree(fs: CgroupFS, dirs: list[str], timeout: float = 5.0, label: str = 
     loop runs, and every frozen cgroup below is thawed afterwards, because a
     frozen v1 task does not die until thawed (a paused workload).
     """
-    if not _pids_below(fs, dirs):
+    if not pids_below(fs, dirs):
         return []
     killed: set[int] = set()
     frozen: list[str] = []
@@ -404,7 +404,7 @@ def kill_tree(fs: CgroupFS, dirs: list[str], timeout: float = 5.0, label: str = 
         state = os.path.join(top, "freezer.state")
         try:
             if fs.exists(kill_file):  # Linux 5.14+
-                killed.update(_pids_below(fs, [top]))
+                killed.update(pids_below(fs, [top]))
                 fs.write(kill_file, "1")
             elif fs.exists(state):
                 fs.write(state, "FROZEN")
@@ -415,12 +415,12 @@ def kill_tree(fs: CgroupFS, dirs: list[str], timeout: float = 5.0, label: str = 
         _wait_for(lambda: fs.read(state).strip() == "FROZEN", 1.0)
     deadline = time.monotonic() + timeout
     while True:
-        left = _pids_below(fs, dirs)
+        left = pids_below(fs, dirs)
         for pid in left:
             _sigkill(pid)
             killed.add(pid)
         for top in dirs:
-            for d in _walk_dirs(fs, top):
+            for d in walk_dirs(fs, top):
                 state = os.path.join(d, "freezer.state")
                 try:
                     if fs.exists(state) and fs.read(state).strip() != "THAWED":
@@ -435,17 +435,17 @@ def kill_tree(fs: CgroupFS, dirs: list[str], timeout: float = 5.0, label: str = 
         time.sleep(0.005)
 
 
-def _walk_dirs(fs: CgroupFS, top: str) -> list[str]:
+def walk_dirs(fs: CgroupFS, top: str) -> list[str]:
     """``top`` and every cgroup below it, parents before children."""
     if not fs.isdir(top):
         return []
     out = [top]
     for name in fs.subdirs(top):
-        out.extend(_walk_dirs(fs, os.path.join(top, name)))
+        out.extend(walk_dirs(fs, os.path.join(top, name)))
     return out
 
 
-def _rmdir_retry(fs: CgroupFS, path: str, deadline: float) -> None:
+def rmdir_retry(fs: CgroupFS, path: str, deadline: float) -> None:
     while True:
         try:
             fs.rmdir(path)
@@ -800,22 +800,3 @@ def _detect_v1(root: str, fs: CgroupFS, self_text: str) -> V1Backend:
     missing = {c: f"cgroup v1 hierarchy '{c}' is not mounted under {root}"
                for c in V1_CONTROLLERS if c not in mounts}
     return V1Backend(fs, mount_points, bases, frozenset(mounts), missing)
-
-
-# Sessions and stale-tree cleanup live in their own module; callers keep importing them from here.
-from .cgroup_sessions import (  # noqa: E402
-    Session,
-    cleanup_main,
-    proc_starttime,
-    remove_stale,
-    session_id_for,
-    session_owner_alive,
-    stale_sessions,
-)
-
-__all__ = [
-    "Backend", "CgroupError", "CgroupFS", "CgroupUnavailable", "Group", "IoBytes", "OomCounts", "SamplingFS",
-    "Session", "Throttling", "V1Backend", "V1Group", "V2Backend", "V2Group", "cleanup_main", "detect",
-    "kill_tree", "proc_starttime", "remove_stale", "session_id_for", "session_owner_alive", "stale_sessions",
-]
-

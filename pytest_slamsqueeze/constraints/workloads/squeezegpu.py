@@ -7,7 +7,7 @@ of it: SqueezeGPU multiplies two ``matmul_n`` x ``matmul_n`` matrices for
 share it achieved, so a result says what load stood beside the SLAM system
 rather than what was asked for.
 
-``python -m pytest_slamsqueeze.workloads.squeezegpu --matmul-n 4096
+``python -m pytest_slamsqueeze.constraints.workloads.squeezegpu --matmul-n 4096
 --duty-cycle 0.5 --vram-mb 0 [--device cuda|cpu] [--period-s 0.1]
 [--duration-s S] [--report FILE]``
 
@@ -53,8 +53,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Protocol
 
-from .base import WorkloadContext, WorkloadError
-from .process import ProcessWorkload, SpecError, reject_unknown, spec_int
+from pytest_slamsqueeze.constraints.workloads.base import WorkloadContext, WorkloadError
+from pytest_slamsqueeze.constraints.workloads.process import ProcessWorkload, SpecError, reject_unknown, spec_int
 
 PERIOD_S = 0.1
 REPORT_EVERY_S = 1.0
@@ -389,7 +389,7 @@ def _device(text: str) -> str:
 
 
 def parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="python -m pytest_slamsqueeze.workloads.squeezegpu",
+    ap = argparse.ArgumentParser(prog="python -m pytest_slamsqueeze.constraints.workloads.squeezegpu",
                                  description="Multiply matrices for a set share of every period (SqueezeGPU).",
                                  formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     ap.add_argument("--matmul-n", type=_int_at_least("--matmul-n", 1), default=4096,
@@ -520,7 +520,7 @@ class SqueezeGpuWorkload(ProcessWorkload):
             raise WorkloadError(f"SqueezeGPU on {self.device} needs PyTorch with CUDA, which is not installed")
 
     def command(self) -> list[str]:
-        cmd = [sys.executable, "-m", "pytest_slamsqueeze.workloads.squeezegpu",
+        cmd = [sys.executable, "-m", "pytest_slamsqueeze.constraints.workloads.squeezegpu",
                "--matmul-n", str(self.matmul_n), "--duty-cycle", repr(self.duty_cycle),
                "--vram-mb", str(self.vram_mb), "--device", str(self.device), "--backend", self.backend,
                "--dtype", self.dtype, "--period-s", repr(self.period_s), "--duration-s", repr(self.timeout_s),

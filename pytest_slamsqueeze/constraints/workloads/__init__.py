@@ -5,14 +5,14 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
-from .base import Workload, WorkloadContext, WorkloadError
+from pytest_slamsqueeze.constraints.workloads.base import Workload, WorkloadContext, WorkloadError
 
 KINDS = {
-    "stress-cpu": "pytest_slamsqueeze.workloads.stressng:StressNg",
-    "stress-stream": "pytest_slamsqueeze.workloads.stressng:StressNg",
-    "stress-vm": "pytest_slamsqueeze.workloads.stressng:StressNg",
-    "squeezegpu": "pytest_slamsqueeze.workloads.squeezegpu:SqueezeGpuWorkload",
-    "cotenant": "pytest_slamsqueeze.workloads.cotenant:CoTenant",
+    "stress-cpu": "pytest_slamsqueeze.constraints.workloads.stressng:StressNg",
+    "stress-stream": "pytest_slamsqueeze.constraints.workloads.stressng:StressNg",
+    "stress-vm": "pytest_slamsqueeze.constraints.workloads.stressng:StressNg",
+    "squeezegpu": "pytest_slamsqueeze.constraints.workloads.squeezegpu:SqueezeGpuWorkload",
+    "cotenant": "pytest_slamsqueeze.constraints.workloads.cotenant:CoTenant",
 }
 
 

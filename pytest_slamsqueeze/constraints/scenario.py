@@ -62,7 +62,7 @@ from typing import Any, NoReturn
 import yaml
 from yaml.nodes import MappingNode, Node, ScalarNode, SequenceNode
 
-from .spec import Phase
+from pytest_slamsqueeze.core.spec import Phase
 
 CAP_KEYS = {
     "cpu": "cores",

@@ -13,8 +13,8 @@ from typing import Any
 
 import pytest
 
-from .matrix import MatrixPoint
-from .scenario import Scenario
+from pytest_slamsqueeze.surface.matrix import MatrixPoint
+from pytest_slamsqueeze.constraints.scenario import Scenario
 
 
 class Host:
@@ -41,13 +41,13 @@ class Host:
 
     def gpu_support(self) -> Any:
         if self._gpu_support is None:
-            from .gpu import GpuCapSupport
+            from pytest_slamsqueeze.constraints.gpu import GpuCapSupport
 
             self._gpu_support = GpuCapSupport.detect()
         return self._gpu_support
 
     def gpu_caps(self, point: MatrixPoint) -> dict[str, float]:
-        from .gpu import gpu_caps
+        from pytest_slamsqueeze.constraints.gpu import gpu_caps
 
         per_phase = [gpu_caps(p.caps) for p in point.scenario.phases]
         if any(c != per_phase[0] for c in per_phase):
@@ -62,7 +62,7 @@ class Host:
     def gpu_reason(self, point: MatrixPoint, cls: Any) -> str | None:
         if not self.gpu_applies(point, cls):
             return None
-        from .gpu import GpuCapError
+        from pytest_slamsqueeze.constraints.gpu import GpuCapError
 
         try:
             return self.gpu_support().reason_for(self.gpu_caps(point), self.hami_lib,
@@ -74,8 +74,8 @@ class Host:
         """A workload this host cannot run (no GPU, no stress-ng, no SAM 3) skips; a bad spec fails."""
         import tempfile
 
-        from .workloads import WorkloadContext, WorkloadError, create
-        from .workloads.process import SpecError
+        from pytest_slamsqueeze.constraints.workloads import WorkloadContext, WorkloadError, create
+        from pytest_slamsqueeze.constraints.workloads.process import SpecError
 
         with tempfile.TemporaryDirectory() as tmp:
             ctx = WorkloadContext(out_dir=Path(tmp), dataset_kind=kind, dataset_path=path)
@@ -96,7 +96,7 @@ class Host:
             return None, None
         if not self.gpu_applies(point, cls):
             return None, f"not applied: {point.system} uses no GPU and this host has none ({self.gpu_support().reason})"
-        from .gpu import hami_env, torch_fallback_env
+        from pytest_slamsqueeze.constraints.gpu import hami_env, torch_fallback_env
 
         mode = self.gpu_support().mode(caps, self.hami_lib, torch_fallback=cls.torch_based)
         lib = self.hami_lib

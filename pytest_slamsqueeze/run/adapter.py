@@ -17,7 +17,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from .datasets.base import Calibration, FrameRef, Sequence
+from pytest_slamsqueeze.datasets.base import Calibration, FrameRef, Sequence
 
 BUILTIN = {
     "orbslam3": "pytest_slamsqueeze.systems.orbslam3.adapter:OrbSlam3",

@@ -15,7 +15,7 @@ from typing import Any
 
 import pytest
 
-from .results import Cell, RunResult
+from pytest_slamsqueeze.evaluation.results import Cell, RunResult
 
 
 def _xml(config: pytest.Config) -> Any:
@@ -27,7 +27,7 @@ def _xml(config: pytest.Config) -> Any:
 
 
 def host_facts() -> dict[str, str]:
-    from .caps import available_cores
+    from pytest_slamsqueeze.constraints.caps import available_cores
 
     return {
         "slam.host": platform.node(),
@@ -49,7 +49,7 @@ def add_cell_suite_properties(config: pytest.Config, results_dir: Path) -> None:
     xml = _xml(config)
     if xml is None or getattr(xml, "family", "xunit1") != "xunit2" or not (results_dir / "cells").is_dir():
         return
-    from . import report
+    from pytest_slamsqueeze.reporting import report
 
     for data in report.load_cells(results_dir):
         labels = data.get("labels", {})

@@ -18,9 +18,9 @@ import sys
 import time
 from typing import Iterator
 
-from .cgroups import (
-    _NAME_RE,
-    _SESSION_RE,
+from pytest_slamsqueeze.constraints.cgroups.tree import (
+    NAME_RE,
+    SESSION_RE,
     DEFAULT_ROOT,
     TREE,
     UNIFIED,
@@ -32,9 +32,9 @@ from .cgroups import (
     CgroupUnavailable,
     Group,
     V2Backend,
-    _pids_below,
-    _rmdir_retry,
-    _walk_dirs,
+    pids_below,
+    rmdir_retry,
+    walk_dirs,
     detect,
     kill_tree,
 )
@@ -78,7 +78,7 @@ def session_id_for(pid: int | None = None) -> str:
 
 
 def _owner_fate(session_id: str) -> str:
-    m = _SESSION_RE.match(session_id)
+    m = SESSION_RE.match(session_id)
     pid = m.group(1) if m else "?"
     if m and os.path.exists(f"/proc/{pid}"):
         return f"owner pid {pid} now belongs to another process or is a zombie"
@@ -87,7 +87,7 @@ def _owner_fate(session_id: str) -> str:
 
 def session_owner_alive(session_id: str) -> bool | None:
     """True/False for one of our session names, None for a name that is not ours."""
-    m = _SESSION_RE.match(session_id)
+    m = SESSION_RE.match(session_id)
     if not m:
         return None
     pid, start = int(m.group(1)), int(m.group(2))
@@ -169,7 +169,7 @@ class Session:
             raise CgroupError(f"session {self.id} is closed")
         if name in self.groups:
             return self.groups[name]
-        if not _NAME_RE.match(name) or name.startswith("cgroup") or name.split(".")[0] in V1_CONTROLLERS + V2_CONTROLLERS:
+        if not NAME_RE.match(name) or name.startswith("cgroup") or name.split(".")[0] in V1_CONTROLLERS + V2_CONTROLLERS:
             raise ValueError(f"bad cgroup name {name!r}: use letters, digits, '_', '-', '.', "
                              "not starting with a controller name")
         paths: dict[str, str] = {}
@@ -209,8 +209,8 @@ class Session:
         deadline = time.monotonic() + timeout
         for sdir in sorted(set(self.dirs.values())):
             kill_tree(self.backend.fs, [sdir], timeout)
-            for sub in reversed(_walk_dirs(self.backend.fs, sdir)):
-                _rmdir_retry(self.backend.fs, sub, deadline)
+            for sub in reversed(walk_dirs(self.backend.fs, sdir)):
+                rmdir_retry(self.backend.fs, sub, deadline)
             _rmdir_quiet(self.backend.fs, os.path.dirname(sdir))
 
 
@@ -264,7 +264,7 @@ def remove_stale(backend: Backend | None = None, *, timeout: float = 5.0) -> lis
         errors: list[str] = []
         for sdir in dirs:
             names.update(backend.fs.subdirs(sdir))
-        for p in _pids_below(backend.fs, dirs):
+        for p in pids_below(backend.fs, dirs):
             comms[p] = _comm(p)
         try:  # all hierarchies at once, so a process is killed wherever it is listed
             killed = kill_tree(backend.fs, dirs, timeout, label=sid)
@@ -273,9 +273,9 @@ def remove_stale(backend: Backend | None = None, *, timeout: float = 5.0) -> lis
         removed = 0
         deadline = time.monotonic() + timeout
         for sdir in dirs:
-            for sub in reversed(_walk_dirs(backend.fs, sdir)):
+            for sub in reversed(walk_dirs(backend.fs, sdir)):
                 try:
-                    _rmdir_retry(backend.fs, sub, deadline)
+                    rmdir_retry(backend.fs, sub, deadline)
                     removed += 1
                 except CgroupError as e:
                     errors.append(str(e))

@@ -13,12 +13,12 @@ from typing import Any, Callable
 
 import pytest
 
-from . import matrix as matrix_mod
-from . import options as opts
-from .assertions import THRESHOLDS, assert_run
-from .results import Cell
-from .scenario import Scenario, inline
-from .session import STASH, DatasetHandle, SqueezeSession
+from pytest_slamsqueeze.surface import matrix as matrix_mod
+from pytest_slamsqueeze.surface import options as opts
+from pytest_slamsqueeze.evaluation.assertions import THRESHOLDS, assert_run
+from pytest_slamsqueeze.evaluation.results import Cell
+from pytest_slamsqueeze.constraints.scenario import Scenario, inline
+from pytest_slamsqueeze.surface.session import STASH, DatasetHandle, SqueezeSession
 
 MARKERS = [
     "slam(system=None, sensor=None, dataset=None): the SLAM system(s), sensor mode(s) and dataset(s) "

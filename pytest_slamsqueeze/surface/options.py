@@ -16,7 +16,7 @@ from typing import Any, Callable
 
 import pytest
 
-from .spec import POLICIES
+from pytest_slamsqueeze.core.spec import POLICIES
 
 DATASET_KINDS = ("euroc", "tum", "kitti", "synthetic")
 EMBEDDED = "embedded"

@@ -6,7 +6,7 @@ uses memory bandwidth and CPU in bursts that depend on the scene. The paper's
 E4 runs SAM 3 (text-prompted segmentation) on the GPU beside the SLAM system;
 this module is that neighbour, as its own process:
 
-``python -m pytest_slamsqueeze.workloads.cotenant --dataset KIND:PATH
+``python -m pytest_slamsqueeze.constraints.workloads.cotenant --dataset KIND:PATH
 --first N --count M --stats FILE [--model flow|sam3] [--prompt WORD]``
 
 - ``flow`` (default, CPU): dense optical flow (Farneback) between consecutive
@@ -35,8 +35,8 @@ import time
 from pathlib import Path
 from typing import Any, Callable, Iterator
 
-from .base import WorkloadContext, WorkloadError
-from .process import ProcessWorkload, SpecError, reject_unknown
+from pytest_slamsqueeze.constraints.workloads.base import WorkloadContext, WorkloadError
+from pytest_slamsqueeze.constraints.workloads.process import ProcessWorkload, SpecError, reject_unknown
 
 MODELS = ("flow", "sam3")
 SAM3_REPO = "facebook/sam3"  # the Hugging Face repository the sam3 package loads from
@@ -110,7 +110,7 @@ class FlowModel:
     def __init__(self) -> None:
         import cv2
 
-        from ..datasets.base import read_image
+        from pytest_slamsqueeze.datasets.base import read_image
 
         self.cv2 = cv2
         self._read_image = read_image
@@ -213,7 +213,7 @@ class Stats:
 
 def frame_paths(dataset: str, first: int, count: int | None) -> list[Path]:
     """The selection's images of the dataset's first stream (left camera, or the RGB image)."""
-    from ..datasets import open_dataset, parse_dataset_arg
+    from pytest_slamsqueeze.datasets import open_dataset, parse_dataset_arg
 
     kind, path = parse_dataset_arg(dataset)
     frames = open_dataset(kind, path).select(first, count)
@@ -238,7 +238,7 @@ def run(paths: list[Path], model: Any, stats: Stats, stop: Callable[[], bool]) -
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m pytest_slamsqueeze.workloads.cotenant",
+    ap = argparse.ArgumentParser(prog="python -m pytest_slamsqueeze.constraints.workloads.cotenant",
                                  description="A real co-tenant: perception on the SLAM system's frames, looped.")
     ap.add_argument("--dataset", required=True, help="KIND:PATH, as --squeeze-dataset")
     ap.add_argument("--first", type=int, default=0, help="first frame of the selection (default: %(default)s)")
@@ -321,7 +321,7 @@ class CoTenant(ProcessWorkload):
         self.stats_path = Path(ctx.out_dir) / f"workload-{name}.json"
 
     def command(self) -> list[str]:
-        cmd = [sys.executable, "-m", "pytest_slamsqueeze.workloads.cotenant",
+        cmd = [sys.executable, "-m", "pytest_slamsqueeze.constraints.workloads.cotenant",
                "--dataset", f"{self.ctx.dataset_kind}:{self.ctx.dataset_path}",
                "--first", str(self.ctx.first), "--stats", str(self.stats_path), "--model", self.model]
         if self.ctx.count is not None:

@@ -27,11 +27,11 @@ from typing import IO, Iterator
 
 import numpy as np
 
-from .adapter import load_adapter
-from .datasets import open_dataset
-from .deadline import DeadlineIterator, Delivery
-from .spec import RunSpec
-from .trajectory import format_tum_line
+from pytest_slamsqueeze.run.adapter import load_adapter
+from pytest_slamsqueeze.datasets import open_dataset
+from pytest_slamsqueeze.run.deadline import DeadlineIterator, Delivery
+from pytest_slamsqueeze.core.spec import RunSpec
+from pytest_slamsqueeze.core.trajectory import format_tum_line
 
 EVENTS_HEADER = "event,index,stamp,arrival_s,time_s,state,pose_valid\n"
 EXIT_SYSTEM_ERROR = 3
@@ -84,7 +84,7 @@ def run(spec: RunSpec) -> int:
     code = 0
     try:
         if "SLAMSQUEEZE_TORCH_MEMORY_FRACTION" in os.environ:  # a GPU memory cap without HAMi-core
-            from .gpu import apply_torch_fallback
+            from pytest_slamsqueeze.constraints.gpu import apply_torch_fallback
 
             status["gpu_cap"] = apply_torch_fallback()
         sequence = open_dataset(spec.dataset.kind, spec.dataset.path)
