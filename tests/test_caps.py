@@ -9,6 +9,7 @@ reads within 15 %. Each test prints what it measured (``-s`` shows it).
 from __future__ import annotations
 
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -187,30 +188,84 @@ def drop_from_page_cache(path: Path) -> None:
     assert left == 0, f"{left} bytes of {path} stayed in the page cache after eviction"
 
 
+# The reader reports what it fetched from storage itself (``read_bytes`` of /proc/self/io, the
+# task's own I/O accounting): cgroup v1's blkio.throttle counters stay at 0 on a device no
+# throttle rule was ever set on since boot (kernels >= 6.10 start blk-throttle lazily), which
+# is what a fresh machine has before its first disk-cap test.
 READER = """
 import sys, time
 t0 = time.monotonic(); n = 0
 with open(sys.argv[1], "rb") as f:
     while chunk := f.read(1 << 20):
         n += len(chunk)
-print(n, time.monotonic() - t0)
+took = time.monotonic() - t0
+disk = next(int(l.split()[1]) for l in open("/proc/self/io") if l.startswith("read_bytes:"))
+print(n, took, disk)
 """
 
 
 def read_rate(group: cg.Group, path: Path) -> tuple[float, int]:
-    """MB/s the child saw reading the whole file with plain buffered reads; bytes from disk."""
+    """MB/s the child saw reading the whole file with plain buffered reads; bytes it read from disk."""
     drop_from_page_cache(path)
-    before = group.io_bytes().read
     out = subprocess.run([sys.executable, "-c", READER, str(path)], preexec_fn=group.preexec(),
                          capture_output=True, text=True, check=True, timeout=60).stdout.split()
-    n, seconds = int(out[0]), float(out[1])
+    n, seconds, from_disk = int(out[0]), float(out[1]), int(out[2])
     assert n == path.stat().st_size
-    return n / MIB / seconds, group.io_bytes().read - before
+    return n / MIB / seconds, from_disk
+
+
+LOOP_CTL_ADD, LOOP_CTL_REMOVE = 0x4C80, 0x4C81
 
 
 @pytest.fixture
-def data_file(tmp_path: Path) -> Path:
-    path = tmp_path / "frames.bin"
+def fresh_device(tmp_path: Path) -> Iterator[Path]:
+    """A folder on a loop device made for this test and removed after it.
+
+    A new device has a block queue that no throttle rule ever touched, as every
+    disk of a freshly booted machine has before its first disk-cap test.
+    """
+    if os.geteuid() != 0 or not shutil.which("losetup") or not shutil.which("mkfs.ext4") \
+            or not os.path.exists("/dev/loop-control"):
+        pytest.skip("a loop device needs root, /dev/loop-control, losetup and mkfs.ext4")
+    import fcntl
+
+    img, mnt = tmp_path / "disk.img", tmp_path / "mnt"
+    mnt.mkdir()
+    with open(img, "wb") as f:
+        f.truncate(96 * MIB)
+    subprocess.run(["mkfs.ext4", "-q", "-F", str(img)], check=True, capture_output=True)
+    ctl = os.open("/dev/loop-control", os.O_RDWR)
+    try:
+        n = next(i for i in range(200, 1000) if not os.path.exists(f"/sys/block/loop{i}"))
+        fcntl.ioctl(ctl, LOOP_CTL_ADD, n)
+        dev = f"/dev/loop{n}"
+        deadline = time.monotonic() + 5
+        while not os.path.exists(dev) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        attached = subprocess.run(["losetup", dev, str(img)], capture_output=True, text=True)
+        mounted = not attached.returncode and not subprocess.run(["mount", dev, str(mnt)], capture_output=True).returncode
+        try:
+            if not mounted:
+                pytest.skip(f"cannot attach and mount a loop device here: {attached.stderr.strip()}")
+            yield mnt
+        finally:
+            if mounted:
+                subprocess.run(["umount", str(mnt)], capture_output=True)
+            subprocess.run(["losetup", "-d", dev], capture_output=True)
+            for _ in range(50):
+                try:
+                    fcntl.ioctl(ctl, LOOP_CTL_REMOVE, n)
+                    break
+                except OSError:  # EBUSY while the detach settles
+                    time.sleep(0.1)
+    finally:
+        os.close(ctl)
+
+
+@pytest.fixture(params=["tmp", "fresh-device"])
+def data_file(request: pytest.FixtureRequest, tmp_path: Path) -> Path:
+    folder = request.getfixturevalue("fresh_device") if request.param == "fresh-device" else tmp_path
+    path = folder / "frames.bin"
     with open(path, "wb") as f:
         for _ in range(40):
             f.write(os.urandom(MIB))
