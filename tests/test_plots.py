@@ -287,3 +287,25 @@ def test_read_telemetry_puts_slam_first(results: Path) -> None:
     assert list(groups) == ["slam", "stress-cpu"]
     assert np.isnan(groups["slam"]["cpu_cores"]).all() and 10 <= len(groups["stress-cpu"]["t"]) <= 12
     assert plots.read_telemetry(results / "missing.csv") == {}
+
+
+@pytest.mark.parametrize("columns, length", [(9, 24), (9, 120), (3, 120), (40, 20)])
+def test_experiment_plot_fits_any_number_of_columns_without_warnings(tmp_path: Path, columns: int,
+                                                                     length: int) -> None:
+    """E2's nine-column search table (and longer labels, more columns): no layout warning, every tick."""
+    cells = [_cell(f"k{i}", (f"{i} cores: {3 * i} workers " * 20)[:length], i, i == 4) for i in range(columns)]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        path = plots.plot_experiment(cells, tmp_path / "metrics.png")
+    assert path is not None and _png_size(path)[0] >= 600
+
+
+def test_experiment_plot_shows_every_run_beside_the_mean() -> None:
+    cell = _cell("k", "clean", 0, False)
+    for run, ate in zip(cell["run_results"], (0.02, 0.06)):
+        run["ate_m"] = ate
+    failed = _cell("f", "squeeze", 1, True)
+    xs, ys = plots.run_points(np.arange(2), [cell, failed], "ate_m")
+    assert sorted(ys) == [0.02, 0.06] and all(abs(x) < 0.2 for x in xs)  # a failed run has no accuracy
+    xs, ys = plots.run_points(np.arange(2), [cell, failed], "frame_loss_pct")
+    assert len(ys) == 4 and sum(1 for x in xs if x > 0.5) == 2  # ...but its frame loss counts

@@ -17,6 +17,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import textwrap
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -264,10 +265,34 @@ def _fmt(v: Any, unit: str = "", digits: int = 3) -> str:
     return "n/a" if not isinstance(v, (int, float)) or not math.isfinite(v) else f"{v:.{digits}f}{unit}"
 
 
+COLLAPSED = "constrained_layout not applied"
+
+
 def _save(fig: Figure, path: Path) -> Path:
+    """Save; where the decorations (long labels, legends) leave the axes no room, grow the figure and try
+    again, then lay out tightly: a figure fits whatever it holds, without a warning."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=DPI)
+    for _ in range(4):
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            fig.savefig(path, dpi=DPI)
+        collapsed = [w for w in caught if COLLAPSED in str(w.message)]
+        for w in caught:
+            if w not in collapsed:
+                warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+        if not collapsed:
+            return path
+        width, height = fig.get_size_inches()
+        fig.set_size_inches(width * 1.4, height * 1.4)
+    fig.set_layout_engine("none")
+    fig.savefig(path, dpi=DPI, bbox_inches="tight")
     return path
+
+
+def short_label(text: str, width: int = 40) -> str:
+    """A tick label of at most ``width`` characters (cut with an ellipsis): the table keeps the full one."""
+    text = str(text)
+    return text if len(text) <= width else text[: width - 1] + "\u2026"
 
 
 def _stem(text: str) -> str:
@@ -654,8 +679,10 @@ def plot_experiment(cells: list[dict[str, Any]], path: Path) -> Path | None:
     cols = table.columns
     x = np.arange(len(cols))
     rows = sorted(table.rows.items())
+    ticks = [short_label(c) for c in cols]
+    longest = max(len(t) for t in ticks)
     with matplotlib.rc_context(STYLE):
-        fig = Figure(figsize=(max(10.0, 3 * 0.55 * len(cols) + 4), 4.2), layout="constrained")
+        fig = Figure(figsize=(max(10.0, 3 * 0.55 * len(cols) + 4), 3.6 + 0.045 * longest), layout="constrained")
         axes = fig.subplots(1, 3, sharex=True)
         specs = [("frame_loss_pct", "frame loss (%)"), ("ate_m", "ATE (m)"), ("spe_m", "SPE (m)")]
         for (key, label), ax in zip(specs, axes):
@@ -664,11 +691,13 @@ def plot_experiment(cells: list[dict[str, Any]], path: Path) -> Path | None:
                              row if key == specs[0][0] else None, lane=i)
             ax.set_title(label.split(" (")[0])
             ax.set_ylabel(label)
-            ax.set_xticks(x, cols, rotation=30, ha="right")
+            ax.set_xticks(x, ticks, rotation=30, ha="right", fontsize=8 if len(cols) <= 12 else 6.5)
             ax.set_xlim(-0.4, len(cols) - 0.6)
             _metric_scale(ax, key)
         axes[1].set_xlabel("constraint (column)")
         handles, _ = axes[0].get_legend_handles_labels()
+        handles.append(Line2D([], [], ls="none", marker="o", ms=3.2, mfc="none", mew=0.9, color="0.3",
+                              label="one run (line: mean over runs)"))
         handles.append(Line2D([], [], ls="none", marker="x", ms=8, mew=2, color="0.3",
                               label="failed cell (frame loss only)"))
         fig.legend(handles=handles, loc="outside lower center", ncols=min(len(handles), 6), frameon=False)
@@ -685,6 +714,9 @@ def _metric_line(ax: Axes, x: np.ndarray, cells: list[dict[str, Any] | None], ke
     if key != "frame_loss_pct":
         values[failed] = math.nan  # a failed cell's accuracy is undefined
     ax.plot(x, values, color=colour, lw=1.5, label=label, marker="o", ms=4.5, markevery=list(np.flatnonzero(~failed)))
+    xs, ys = run_points(x, cells, key, lane)
+    if len(xs):  # every run's own value beside the cell's mean, so the spread over repeats shows
+        ax.plot(xs, ys, ls="none", marker="o", ms=3.2, mfc="none", mew=0.9, color=colour, alpha=0.75)
     if key == "frame_loss_pct":
         ax.plot(x[failed], values[failed], ls="none", marker="x", ms=9, mew=2.2, color=colour)
     elif failed.any():  # say why there is a gap, at the foot of the panel, one line up per system
@@ -694,6 +726,23 @@ def _metric_line(ax: Axes, x: np.ndarray, cells: list[dict[str, Any] | None], ke
                 transform=trans, clip_on=False)
         for xi in x[failed]:
             ax.text(xi + 0.06, y, "failed", transform=trans, color=colour, fontsize=7, va="center")
+
+
+def run_points(x: np.ndarray, cells: list[dict[str, Any] | None], key: str, lane: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Each run's value of ``key`` at its cell's x, spread a little sideways (runs of one cell and systems
+    apart); accuracy only from succeeded runs, as in the cell's mean."""
+    xs: list[float] = []
+    ys: list[float] = []
+    for xi, cell in zip(x, cells):
+        runs = (cell or {}).get("run_results") or []
+        if key != "frame_loss_pct":
+            runs = [r for r in runs if r.get("outcome") == "succeeded"]
+        vals = [_num(r.get(key)) for r in runs]
+        vals = [v for v in vals if math.isfinite(v)]
+        for j, v in enumerate(vals):
+            xs.append(float(xi) + 0.05 * lane + (0.12 * (j - (len(vals) - 1) / 2) / max(len(vals) - 1, 1)))
+            ys.append(v)
+    return np.array(xs), np.array(ys)
 
 
 def _num(v: Any) -> float:

@@ -9,6 +9,7 @@ writing a settings file must not eat the run's CPU cap); ``start``, ``track``,
 
 from __future__ import annotations
 
+import functools
 import importlib
 from dataclasses import dataclass
 from importlib.metadata import entry_points
@@ -82,6 +83,19 @@ def known_systems() -> dict[str, str]:
     for ep in entry_points(group=ENTRY_POINT_GROUP):
         systems[ep.name] = ep.value
     return systems
+
+
+@functools.lru_cache(maxsize=None)
+def display_name(ref: str) -> str:
+    """What ids and tables call a system: its registered name, else the adapter's ``name``
+    (``myvo.adapter:RgbdVo`` shows as ``rgbdvo``), else the class name in lower case."""
+    if ref in known_systems() or ":" not in ref:
+        return ref
+    try:
+        name = load_adapter(ref).name
+    except (ValueError, ImportError, AttributeError, TypeError):
+        name = ""
+    return name or ref.rpartition(":")[2].lower() or ref
 
 
 def load_adapter(ref: str) -> type[SystemAdapter]:

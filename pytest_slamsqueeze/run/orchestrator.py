@@ -404,9 +404,21 @@ def _classify(result: RunResult, status: dict[str, Any], timed_out: bool, oom: i
         reason = str(status["failure"])
     elif result.poses == 0:
         save = (status.get("info") or {}).get("save_crash")
-        reason = "no poses" + (f" ({save})" if save else "")
+        reason = _no_poses(Path(spec.out_dir), result) + (f" ({save})" if save else "")
     result.failure = reason
     result.outcome = "failed" if reason else "succeeded"
+
+
+def _no_poses(out: Path, result: RunResult) -> str:
+    """Say what is missing: the saved trajectory, or any pose at all."""
+    try:
+        with open(out / "poses_live.txt", "rb") as fh:
+            live = sum(1 for line in fh if line.strip())
+    except OSError:
+        live = 0
+    if live:
+        return f"finish() saved no poses to trajectory.txt; {live} live poses"
+    return f"no poses: the system returned no valid pose for any of {result.delivered} delivered frames"
 
 
 def _where(result: RunResult, status: dict[str, Any]) -> str:

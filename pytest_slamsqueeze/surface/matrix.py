@@ -44,8 +44,15 @@ class MatrixPoint:
         return self.sensor or DEFAULT_SENSOR.get(self.dataset[0], "stereo")
 
     @property
+    def system_name(self) -> str:
+        """The adapter's ``name`` for a ``module:Class`` system, so ids and tables read ``rgbdvo``."""
+        from pytest_slamsqueeze.run.adapter import display_name
+
+        return display_name(self.system)
+
+    @property
     def id(self) -> str:
-        return "-".join([self.system, self.resolved_sensor, self.dataset_tag or self.dataset[0],
+        return "-".join([self.system_name, self.resolved_sensor, self.dataset_tag or self.dataset[0],
                          _slug(self.scenario.slug)])
 
     def override(self, name: str, default: Any = None) -> Any:

@@ -257,7 +257,8 @@ class SqueezeSession:
             run_id = f"{os.getpid()}-{int(time.time() * 1000) % 10**9}-{k + 1}"
             spec = RunSpec(
                 run_id=run_id,
-                system=SystemSpec(name=point.system, sensor=sensor, options=options),
+                system=SystemSpec(name=point.system_name, sensor=sensor, options=options,
+                                  adapter=point.system if ":" in point.system else ""),
                 dataset=DatasetSpec(kind=handle.kind, path=handle.path, first=frames[0].index, count=len(frames),
                                     preload=bool(self.setting(point, "preload"))),
                 deadline=deadline, out_dir=str(cell_dir / f"r{k + 1}"),
@@ -269,7 +270,7 @@ class SqueezeSession:
             )
             with self.run_lock():
                 runs.append(orch.execute(spec, ctx))
-        cell = Cell(key=point.id, system=point.system,
+        cell = Cell(key=point.id, system=point.system_name,
                     dataset=handle.name, column=point.scenario.name, runs=runs,
                     labels={"experiment": point.experiment, "column_index": point.column, "sensor": sensor,
                             "caps": point.scenario.caps, "nodeid": nodeid, "deadline": point.scenario.deadline,
