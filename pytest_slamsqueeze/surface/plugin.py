@@ -84,6 +84,7 @@ def pytest_sessionfinish(session: pytest.Session) -> None:
     s = _session(session.config)
     if s.is_controller:
         s.junit_suite_properties(session.config)  # before junitxml writes the file
+        s.finish_findings(session.config)
 
 
 def pytest_report_header(config: pytest.Config) -> list[str]:

@@ -72,6 +72,7 @@ class SqueezeSession:
         self._orchestrator: Orchestrator | None = None
         self._host: Host | None = None
         self.cells: list[Cell] = []
+        self.findings: list[Any] = []
         self.messages: list[str] = []
         self._check_systems()
         self.baseline_dir = Path(self.settings["baselines"] or config.rootpath / ".slamsqueeze" / "baselines")
@@ -274,7 +275,8 @@ class SqueezeSession:
                     dataset=handle.name, column=point.scenario.name, runs=runs,
                     labels={"experiment": point.experiment, "column_index": point.column, "sensor": sensor,
                             "caps": point.scenario.caps, "nodeid": nodeid, "deadline": point.scenario.deadline,
-                            "cap_binding": runs[0].cap_binding if runs else {}})
+                            "cap_binding": runs[0].cap_binding if runs else {}, "rate_hz": deadline.rate_hz,
+                            "capacity": deadline.capacity, "policy": deadline.policy, "repeats": repeats})
         if gpu_mode:
             cell.labels["gpu_caps"] = gpu_mode
         cell.labels.update(labels or {})
@@ -289,11 +291,20 @@ class SqueezeSession:
         data["run_results"] = [r.to_dict() for r in cell.runs]
         (folder / f"{cell.uid}.json").write_text(json.dumps(data, indent=2, sort_keys=True))
 
+    def _write_skip(self, point: MatrixPoint, reason: str) -> None:
+        """Skipped points as files, so the findings can say why an experiment has no cells (xdist too)."""
+        folder = self.results_dir / "skips"
+        folder.mkdir(parents=True, exist_ok=True)
+        data = {"experiment": point.experiment, "system": point.system, "sensor": point.resolved_sensor,
+                "column": point.scenario.name, "reason": reason}
+        (folder / f"{point.experiment}--{point.id}.json").write_text(json.dumps(data, sort_keys=True))
+
     def run_point(self, point: MatrixPoint, node: Any, record: bool = True,
                   labels: dict[str, Any] | None = None) -> Cell:
         """Skip with the reason when the host or the system cannot give this point; else run it."""
         reason = self.skip_reason(point)
         if reason:
+            self._write_skip(point, reason)
             pytest.skip(reason)
         cell = self.run_cell(point, node.nodeid, labels)
         if self._baseline is not None:
@@ -332,6 +343,43 @@ class SqueezeSession:
     def junit_suite_properties(self, config: pytest.Config) -> None:
         junit.add_cell_suite_properties(config, self.results_dir)
 
+    def finish_findings(self, config: pytest.Config) -> None:
+        """The paper's findings on this session's cells: findings.md/.json, and one JUnit testcase each."""
+        if not any((self.results_dir / d).is_dir() for d in ("cells", "skips")):
+            return
+        from pytest_slamsqueeze.reporting import findings
+
+        self.findings = findings.write(self.results_dir, self.findings_context())
+        junit.add_findings(config, self.findings)
+
+    def findings_context(self) -> Any:
+        from pytest_slamsqueeze.constraints.caps import available_cores
+        from pytest_slamsqueeze.evaluation.findings import Context
+
+        missing, gpu_systems = {}, []
+        for name in known_systems():
+            try:
+                cls = load_adapter(name)
+                why = cls.missing()
+            except (ValueError, ImportError, AttributeError, TypeError) as exc:
+                cls, why = None, f"cannot be loaded: {exc}"
+            if why:
+                missing[name] = why
+            if cls is not None and getattr(cls, "uses_gpu", False):
+                gpu_systems.append(name)
+        skips: dict[str, list[str]] = {}
+        for path in sorted((self.results_dir / "skips").glob("*.json")):
+            try:
+                data = json.loads(path.read_text())
+            except (OSError, ValueError):
+                continue
+            skips.setdefault(data.get("experiment", ""), []).append(f"{data.get('system')}: {data.get('reason')}"
+                                                                   if not str(data.get("reason", "")).startswith(
+                                                                       str(data.get("system"))) else data["reason"])
+        gpu = self.host().gpu_support()
+        return Context(host_cores=available_cores(), gpu=gpu.available, gpu_reason=gpu.reason, missing=missing,
+                       gpu_systems=tuple(gpu_systems), skips=skips)
+
     def report_header(self) -> list[str]:
         datasets = ", ".join(f"{k}:{p}" for k, p in self.datasets())
         return [f"slamsqueeze: datasets {datasets}; repeats {self.settings['repeats']}; results {self.results_dir}"]
@@ -342,6 +390,7 @@ class SqueezeSession:
         for message in self.messages:
             tr.write_line(f"slamsqueeze: {message}" if not message.startswith("slamsqueeze") else message)
         if not (self.results_dir / "cells").is_dir():
+            self._summarise_findings(tr)
             return
         from pytest_slamsqueeze.reporting import report
 
@@ -361,6 +410,16 @@ class SqueezeSession:
                     tr.write_line(f"warning: {run.get('run_id')}: {warning}")
         self._summarise_comparisons(tr)
         tr.write_line(f"results: {self.results_dir} ({len(written)} report files)")
+        self._summarise_findings(tr)
+
+    def _summarise_findings(self, tr: Any) -> None:
+        if not self.findings:
+            return
+        from pytest_slamsqueeze.reporting import findings
+
+        tr.section("slamsqueeze findings (the paper's, on this session's cells)")
+        tr.write_line(findings.render_text(self.findings))
+        tr.write_line(f"findings: {self.results_dir / 'findings.md'} (criteria there and in findings.json)")
 
     def _summarise_comparisons(self, tr: Any) -> None:
         from pytest_slamsqueeze.reporting import report

@@ -1,0 +1,81 @@
+"""The findings report: the paper's findings against a session's cells, as text, Markdown and JSON.
+
+``write(results_dir, ctx)`` evaluates the findings on the cell files (never on
+live objects, so xdist workers' cells count and ``slamsqueeze report DIR``
+gives the same report), writes ``findings.md`` and ``findings.json`` and
+returns the outcomes. The context (host cores, GPU, installed systems, skip
+reasons) is stored in ``findings.json``, so a re-render decides the same way.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+from pytest_slamsqueeze.evaluation.findings import (
+    NOT_REPRODUCED,
+    REPRODUCED,
+    UNDECIDABLE,
+    Context,
+    Outcome,
+    evaluate,
+)
+from pytest_slamsqueeze.reporting.tables import load_cells
+
+MARK = {REPRODUCED: "reproduced", NOT_REPRODUCED: "NOT reproduced", UNDECIDABLE: "not decidable"}
+
+
+def counts(outcomes: list[Outcome]) -> str:
+    n = {v: sum(o.verdict == v for o in outcomes) for v in MARK}
+    return (f"{n[REPRODUCED]} reproduced, {n[NOT_REPRODUCED]} not reproduced, "
+            f"{n[UNDECIDABLE]} not decidable here")
+
+
+def render_text(outcomes: list[Outcome]) -> str:
+    lines = [f"Paper findings: {counts(outcomes)}"]
+    for o in outcomes:
+        lines.append(f"{o.id:<5} {MARK[o.verdict]:<15} {o.title}")
+        if o.reason:
+            lines.append(f"      {'why' if o.verdict == UNDECIDABLE else 'so'}: {o.reason}")
+        for m in o.measured:
+            lines.append(f"      measured: {m}")
+        if o.verdict != UNDECIDABLE or o.measured:
+            lines.append(f"      paper: {o.paper}")
+    return "\n".join(lines)
+
+
+def render_markdown(outcomes: list[Outcome]) -> str:
+    lines = ["# Paper findings", "", counts(outcomes) + ".", "",
+             "| finding | verdict | statement | measured | paper |", "|---|---|---|---|---|"]
+    for o in outcomes:
+        measured = "<br>".join(_md(m) for m in ([o.reason] if o.reason else []) + o.measured)
+        lines.append(f"| {o.id} | {MARK[o.verdict]} | {_md(o.title)} | {measured} | {_md(o.paper)} |")
+    lines += ["", "## Criteria", ""]
+    lines += [f"- **{o.id}**: {_md(o.criterion)}" for o in outcomes]
+    return "\n".join(lines) + "\n"
+
+
+def _md(s: str) -> str:
+    return s.replace("|", "\\|")
+
+
+def write(results_dir: Path, ctx: Context | None = None) -> list[Outcome]:
+    """Evaluate on ``results_dir/cells``; write findings.md and findings.json; return the outcomes."""
+    results_dir = Path(results_dir)
+    if ctx is None:
+        ctx = stored_context(results_dir)
+    outcomes = evaluate(load_cells(results_dir), ctx)
+    (results_dir / "findings.md").write_text(render_markdown(outcomes))
+    data: dict[str, Any] = {"context": ctx.to_dict(), "summary": counts(outcomes),
+                            "findings": [o.to_dict() for o in outcomes]}
+    (results_dir / "findings.json").write_text(json.dumps(data, indent=2, sort_keys=True))
+    return outcomes
+
+
+def stored_context(results_dir: Path) -> Context:
+    """The context an earlier ``write`` stored, else an empty one (host unknown)."""
+    try:
+        return Context.from_dict(json.loads((Path(results_dir) / "findings.json").read_text()).get("context"))
+    except (OSError, ValueError, TypeError, AttributeError):
+        return Context()
