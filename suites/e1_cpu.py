@@ -20,7 +20,7 @@ E1 = [
 CAP_TOLERANCE = 1.05  # measured CPU use may exceed a binding cap by at most 5 %
 
 
-@pytest.mark.slam(system="installed")
+@pytest.mark.slam(system="installed", sensor="paper")
 @pytest.mark.squeeze(columns=E1, experiment="E1")
 def test_e1(slam_run):
     if not slam_run.labels["deadline"]:

@@ -37,7 +37,7 @@ def search_workers(cpu_use, target: float, max_workers: int = MAX_WORKERS) -> in
     return min(probed, key=lambda w: (abs(probed[w] - target), w))
 
 
-@pytest.mark.slam(system="installed")
+@pytest.mark.slam(system="installed", sensor="paper")
 @pytest.mark.squeeze(columns=[{"label": f"{c:g} core{'s' if c != 1 else ''}", "cpu": c} for c in CAPS],
                      experiment="E2")
 def test_e2(squeeze_point, slam_runner, record_property):

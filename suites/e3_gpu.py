@@ -15,7 +15,7 @@ COLUMNS = [{"label": f"duty {d:.2f}", "workload": squeezegpu(d, 4096)} for d in 
 COLUMNS.append({"label": "8192 duty 0.95", "workload": squeezegpu(0.95, 8192)})
 
 
-@pytest.mark.slam(system="installed")
+@pytest.mark.slam(system="installed", sensor="paper")
 @pytest.mark.squeeze(columns=COLUMNS, experiment="E3")
 def test_e3(slam_run):
     for run in slam_run.runs:

@@ -14,7 +14,7 @@ COLUMNS = [
 ]
 
 
-@pytest.mark.slam(system="installed")
+@pytest.mark.slam(system="installed", sensor="paper")
 @pytest.mark.squeeze(columns=COLUMNS, experiment="E4")
 def test_e4(slam_run):
     for run in slam_run.runs:

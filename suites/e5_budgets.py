@@ -16,7 +16,7 @@ COLUMNS = [
 ]
 
 
-@pytest.mark.slam(system="installed")
+@pytest.mark.slam(system="installed", sensor="paper")
 @pytest.mark.squeeze(columns=COLUMNS, experiment="E5")
 def test_e5(slam_run):
     memory = slam_run.labels["caps"].get("memory_mb")

@@ -13,7 +13,7 @@ import pytest
 SCENARIO = Path(__file__).parent / "scenarios" / "e6_recovery.yaml"
 
 
-@pytest.mark.slam(system="orbslam3")
+@pytest.mark.slam(system="orbslam3", sensor="paper")
 @pytest.mark.squeeze(scenario=str(SCENARIO), experiment="E6")
 def test_e6(slam_run, record_property):
     for k, run in enumerate(slam_run.runs, start=1):

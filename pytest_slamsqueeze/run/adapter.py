@@ -39,6 +39,8 @@ class TrackOutput:
 class SystemAdapter:
     name: ClassVar[str] = ""
     sensors: ClassVar[tuple[str, ...]] = ()
+    #: the modes the paper runs it in (``sensor="paper"``, the suites' rows); default: the first of ``sensors``
+    paper_sensors: ClassVar[tuple[str, ...]] = ()
     #: the system computes on a GPU (GPU caps and GPU workloads concern it)
     uses_gpu: ClassVar[bool] = False
     #: PyTorch-based: without HAMi-core its GPU memory can be capped through PyTorch's allocator
@@ -72,6 +74,14 @@ class SystemAdapter:
     def info(self) -> dict[str, Any]:
         """Facts recorded with the run (model files, versions)."""
         return {}
+
+
+def paper_sensors(cls: type[SystemAdapter]) -> tuple[str, ...]:
+    """The rows the paper has for a system: ORB-SLAM3 stereo and stereo-inertial, OKVIS2 stereo-inertial."""
+    if cls.paper_sensors:
+        return tuple(cls.paper_sensors)
+    inertial = [s for s in cls.sensors if s == "stereo-inertial"]
+    return tuple(inertial or cls.sensors[:1])
 
 
 def alignment_for(sensor: str) -> str:

@@ -356,7 +356,7 @@ class Orchestrator:
             slam = result.telemetry.get("slam")
             if kernel_peak is not None and slam:
                 slam["mem_peak_mb"] = max(slam.get("mem_peak_mb") or 0.0, kernel_peak)
-        result.phases = _phase_stats(spec, transitions, ev, len(stamps))
+        result.phases = _phase_stats(spec, transitions, ev, len(stamps), stamps, list(est.stamps))
         result.artifacts = {p.stem if p.suffix != ".png" else p.name: str(p) for p in sorted(out.iterdir()) if p.is_file()}
         _classify(result, status, timed_out, oom, spec)
 
@@ -436,8 +436,10 @@ def _last_log_line(path: Path) -> str:
     return lines[-1][:300] if lines else ""
 
 
-def _phase_stats(spec: RunSpec, transitions: list[dict[str, Any]], ev: Any, n: int) -> list[dict[str, Any]]:
-    """Per phase: frames in it, the share received, and the share of received frames with a pose."""
+def _phase_stats(spec: RunSpec, transitions: list[dict[str, Any]], ev: Any, n: int,
+                 stamps: list[float] | None = None, saved: list[float] | None = None) -> list[dict[str, Any]]:
+    """Per phase: frames in it, the share received, the share of received frames with a (live) pose,
+    and how many poses of the system's saved trajectory fall in it (a map reset deletes saved poses)."""
     bounds = [t["frame"] for t in transitions] + [n]
     out = []
     for k, tr in enumerate(transitions):
@@ -451,5 +453,9 @@ def _phase_stats(spec: RunSpec, transitions: list[dict[str, Any]], ev: Any, n: i
             "posed_pct": 100.0 * len(posed) / len(received) if received else None,
             "t": tr.get("t"), "caps": tr.get("caps", dict(spec.phases[k].caps)),
         })
+        if stamps is not None and saved is not None and frames:
+            start = stamps[lo] if k else float("-inf")
+            stop = stamps[hi] if hi < n else float("inf")
+            out[-1]["saved_poses"] = sum(1 for t in saved if start <= t < stop)
     return out
 

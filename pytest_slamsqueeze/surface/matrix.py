@@ -126,8 +126,37 @@ def run_overrides(marker: Any) -> tuple[tuple[str, Any], ...]:
     return tuple((k, marker.kwargs[k]) for k in RUN_OVERRIDES if k in marker.kwargs)
 
 
+def sensors_for(system: str, marker_sensors: list[Any], option: list[str] | None, kind: str) -> list[str | None]:
+    """The sensor modes of one system's rows.
+
+    A marker's explicit modes win. A marker without modes, or with ``"paper"``, takes
+    ``--squeeze-sensors`` when given; else no mode means the dataset kind's default
+    and ``"paper"`` the system's paper rows (``SystemAdapter.paper_sensors``), where
+    the kind can feed them (TUM feeds RGB-D only: its default).
+    """
+    wanted = [s for s in marker_sensors if s not in (None, "paper")]
+    if wanted:
+        return wanted
+    paper = "paper" in marker_sensors
+    modes = list(option) if option else (["paper"] if paper else [None])
+    out: list[str | None] = []
+    for mode in modes:
+        if mode != "paper":
+            out.append(mode)
+        elif kind in DEFAULT_SENSOR:
+            out.append(None)
+        else:
+            from pytest_slamsqueeze.run.adapter import load_adapter, paper_sensors
+
+            try:
+                out += list(paper_sensors(load_adapter(system)))
+            except (ValueError, ImportError, AttributeError, TypeError):  # skips later, saying why
+                out.append(None)
+    return list(dict.fromkeys(out))
+
+
 def build(metafunc: pytest.Metafunc, systems: list[str], datasets: list[tuple[str, str]],
-          load_file: Any, parse_dataset: Any) -> list[MatrixPoint]:
+          load_file: Any, parse_dataset: Any, sensor_option: list[str] | None = None) -> list[MatrixPoint]:
     """Every (system, sensor, dataset, setting) point of the test function's markers."""
     slam = metafunc.definition.get_closest_marker("slam")
     squeeze = metafunc.definition.get_closest_marker("squeeze")
@@ -158,9 +187,11 @@ def build(metafunc: pytest.Metafunc, systems: list[str], datasets: list[tuple[st
     overrides = run_overrides(squeeze)
     kinds = [kind for kind, _ in chosen_datasets]
     points = []
-    for system, sensor, dataset in itertools.product(chosen, sensors, chosen_datasets):
+    for system, dataset in itertools.product(chosen, chosen_datasets):
         tag = dataset[0] if kinds.count(dataset[0]) == 1 else f"{dataset[0]}_{_slug(Path(dataset[1]).name)}"
-        for column, scenario in enumerate(settings):
-            points.append(MatrixPoint(system=system, sensor=sensor, dataset=dataset, scenario=scenario,
-                                      column=column, experiment=experiment, overrides=overrides, dataset_tag=tag))
+        for sensor in sensors_for(system, sensors, sensor_option, dataset[0]):
+            for column, scenario in enumerate(settings):
+                points.append(MatrixPoint(system=system, sensor=sensor, dataset=dataset, scenario=scenario,
+                                          column=column, experiment=experiment, overrides=overrides,
+                                          dataset_tag=tag))
     return points

@@ -80,6 +80,17 @@ def _bool(s: str) -> bool:
     raise ValueError("must be true or false")
 
 
+SENSORS = ("mono", "stereo", "rgbd", "mono-inertial", "stereo-inertial", "rgbd-inertial")
+
+
+def _sensors(s: str) -> list[str]:
+    out = [x.strip() for x in s.split(",") if x.strip()]
+    bad = [x for x in out if x not in SENSORS + ("paper",)]
+    if bad or not out:
+        raise ValueError(f"{', '.join(bad) or 'nothing'}: expected some of {', '.join(SENSORS)} or 'paper'")
+    return out
+
+
 def _tolerances(s: str) -> dict[str, float]:
     """``loss=5,ate=0.01,spe=0.02``: allowed regression per metric (percentage points / metres)."""
     out: dict[str, float] = {}
@@ -99,6 +110,8 @@ OPTIONS = [
            "the default sequence); repeat for several", default=[f"synthetic:{EMBEDDED}"], multiple=True),
     Option("data-root", "folder that relative dataset paths are resolved against", default=None),
     Option("systems", "comma-separated SLAM systems to run (default: every installed one)", default=None),
+    Option("sensors", "comma-separated sensor modes for tests whose slam marker names none or 'paper' "
+           "(default: the kind's default; 'paper': each system's paper rows)", default=None, type=_sensors),
     Option("repeats", "runs per cell (the paper uses 3)", default=3, type=_positive_int),
     Option("frames", "frames of the sequence to select (default: all)", default=None, type=_positive_int),
     Option("first-frame", "index of the first selected frame", default=0, type=_nonneg_int),

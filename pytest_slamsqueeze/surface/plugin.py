@@ -95,7 +95,8 @@ def pytest_generate_tests(metafunc: pytest.Metafunc) -> None:
     if "squeeze_point" not in metafunc.fixturenames:
         return
     s = _session(metafunc.config)
-    points = matrix_mod.build(metafunc, s.systems(), s.datasets(), s.load_scenario, s.parse_dataset)
+    points = matrix_mod.build(metafunc, s.systems(), s.datasets(), s.load_scenario, s.parse_dataset,
+                              s.settings["sensors"])
     metafunc.parametrize("squeeze_point", points, ids=[p.id for p in points], indirect=True)
 
 

@@ -50,6 +50,7 @@ def _state_name(state: Any) -> str:
 class OrbSlam3(SystemAdapter):
     name = "orbslam3"
     sensors = tuple(SENSOR_NAMES)
+    paper_sensors = ("stereo", "stereo-inertial")  # the paper's "ORB-SLAM3" and "ORB-SLAM3-I" rows
 
     @classmethod
     def missing(cls) -> str | None:

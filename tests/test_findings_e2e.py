@@ -1,0 +1,39 @@
+"""End to end: E1 and E6 on a short stretch of the embedded synthetic sequence produce the findings report."""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import pytest
+
+pytest_plugins = ["pytester"]
+SUITES = Path(__file__).resolve().parents[1] / "suites"
+
+
+def test_e1_and_e6_on_a_short_sequence_decide_their_findings(pytester, tmp_path):
+    pytest.importorskip("pyorbslam3", reason="ORB-SLAM3 (pyorbslam3) is not installed")
+    if os.geteuid() != 0:
+        pytest.skip("CPU caps need cgroups, which need root")
+    xml, results = tmp_path / "out.xml", tmp_path / "res"
+    result = pytester.runpytest_subprocess(
+        str(SUITES / "e1_cpu.py"), str(SUITES / "e6_recovery.py"), "-k", "deadline or cpu0.5 or e6",
+        "--squeeze-frames", "80", "--squeeze-repeats", "1", f"--junitxml={xml}", f"--squeeze-results={results}",
+        "-p", "no:cacheprovider", timeout=900)
+    result.stdout.fnmatch_lines(["*slamsqueeze findings*", "Paper findings: *"])
+    data = json.loads((results / "findings.json").read_text())
+    verdicts = {f["id"]: f for f in data["findings"]}
+    assert len(verdicts) == 14
+    for fid in ("E1.1", "E1.3", "E1.4", "E6.1"):  # the cells of this session can decide these, or say why not
+        f = verdicts[fid]
+        assert f["verdict"] != "not decidable here" or f["reason"], f
+        assert f["measured"], f  # the numbers behind the verdict
+    assert verdicts["E1.3"]["verdict"] != "not decidable here"  # 0.5 cores binds on any host
+    assert verdicts["E6.1"]["verdict"] != "not decidable here"
+    assert any("saved poses from the clean phase" in m for m in verdicts["E6.1"]["measured"])
+    for fid in ("E3.1", "E3.2", "E4.2"):
+        assert verdicts[fid]["verdict"] == "not decidable here"
+    text = xml.read_text()
+    assert text.count("finding_E") == 14 * (1 if "|slam.finding" not in text else 1)
+    assert (results / "findings.md").read_text().startswith("# Paper findings")
