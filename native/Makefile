@@ -1,18 +1,24 @@
-# The C++ deadline iterator is header-only; this builds its simulation
-# command, benchmark and self-test:  make -C native [BUILD=dir] [test]
+# The C++ deadline iterator and runner contract are header-only; this builds the
+# deadline simulation command, benchmark and self-test, and the trivial example
+# system on the runner contract:  make -C native [BUILD=dir] [test]
 # -ffp-contract=off keeps the compiler from fusing the arrival arithmetic, so
 # times stay bit-identical to the Python iterator on every architecture.
+# The runner targets need nlohmann/json (Debian: nlohmann-json3-dev).
 CXX ?= g++
 CXXFLAGS ?= -O2
 CXXFLAGS += -std=c++17 -Wall -Wextra -Wpedantic -ffp-contract=off
 BUILD ?= build
 
 PROGRAMS = $(BUILD)/deadline_sim $(BUILD)/bench_deadline $(BUILD)/test_deadline
+RUNNERS = $(BUILD)/trivial_system
 
 .PHONY: all test clean
-all: $(PROGRAMS)
+all: $(PROGRAMS) $(RUNNERS)
 
 $(BUILD)/%: %.cpp deadline_iterator.hpp | $(BUILD)
+	$(CXX) $(CXXFLAGS) -o $@ $< $(LDFLAGS)
+
+$(BUILD)/trivial_system: examples/trivial_system.cpp slamsqueeze_runner.hpp deadline_iterator.hpp | $(BUILD)
 	$(CXX) $(CXXFLAGS) -o $@ $< $(LDFLAGS)
 
 $(BUILD):
@@ -22,4 +28,4 @@ test: $(BUILD)/test_deadline
 	$(BUILD)/test_deadline
 
 clean:
-	rm -f $(PROGRAMS)
+	rm -f $(PROGRAMS) $(RUNNERS)

@@ -41,6 +41,9 @@ class SystemSpec:
     sensor: str
     adapter: str = ""  # "module:Class"; filled from the registry when empty
     options: dict[str, Any] = field(default_factory=dict)  # from the adapter's prepare()
+    #: the runner executable's argv prefix; the runtime starts ``runner + [spec_path]`` in the
+    #: run folder. Empty: the Python runner (``python -m pytest_slamsqueeze.run.runner``).
+    runner: list[str] = field(default_factory=list)
 
 
 @dataclass

@@ -5,12 +5,18 @@ An adapter lives on both sides of the process boundary. ``missing`` and
 writing a settings file must not eat the run's CPU cap); ``start``, ``track``,
 ``failure`` and ``finish`` run in the runner process, inside the caps. What
 ``prepare`` returns goes into the run spec, so it must be JSON.
+
+A system whose runner is not Python (a C++ program built on
+``native/slamsqueeze_runner.hpp``) is a :class:`NativeAdapter`: its
+``runner`` names the executable, which implements ``start`` .. ``info`` in
+C++; the Python class keeps only the pytest-process half.
 """
 
 from __future__ import annotations
 
 import functools
 import importlib
+import inspect
 from dataclasses import dataclass
 from importlib.metadata import entry_points
 from pathlib import Path
@@ -48,9 +54,19 @@ class SystemAdapter:
 
     # -- pytest process ----------------------------------------------------
     @classmethod
-    def missing(cls) -> str | None:
-        """None when the system can run on this host, else what is missing."""
+    def missing(cls, cache_dir: Path | None = None) -> str | None:
+        """None when the system can run on this host, else what is missing (and how to get it).
+
+        ``cache_dir`` is the session's cache (``--squeeze-cache``), where built
+        systems live; None means the default one. Overrides may omit the argument.
+        """
         return None
+
+    @classmethod
+    def runner(cls, cache_dir: Path) -> list[str]:
+        """The runner's argv prefix for ``SystemSpec.runner``; [] = the Python runner, which
+        imports this class and calls ``start``/``track``/``failure``/``finish``/``info``."""
+        return []
 
     def prepare(self, sequence: Sequence, frames: list[FrameRef], sensor: str, cache_dir: Path) -> dict[str, Any]:
         """Make what the runner needs (settings, model files); return JSON options."""
@@ -82,6 +98,30 @@ def paper_sensors(cls: type[SystemAdapter]) -> tuple[str, ...]:
         return tuple(cls.paper_sensors)
     inertial = [s for s in cls.sensors if s == "stereo-inertial"]
     return tuple(inertial or cls.sensors[:1])
+
+
+class NativeAdapter(SystemAdapter):
+    """A system with its own runner executable (C++ on ``native/slamsqueeze_runner.hpp``).
+
+    The executable reads the same spec, feeds frames through the same deadline
+    rules and writes the same files as the Python runner, so the orchestrator,
+    metrics and reports cannot tell them apart. Subclasses return its argv from
+    :meth:`runner` and say in :meth:`missing` how to build it.
+    """
+
+    def start(self, options: dict[str, Any], sensor: str, calibration: Calibration) -> None:
+        raise TypeError(f"{type(self).__name__} runs in its own runner executable ({type(self).runner.__qualname__}), "
+                        "not in the Python runner")
+
+    track = finish = start  # type: ignore[assignment]
+
+
+def missing_for(cls: type[SystemAdapter], cache_dir: Path | None = None) -> str | None:
+    """``cls.missing``, passing the cache folder to adapters whose ``missing`` takes one."""
+    params = inspect.signature(cls.missing).parameters
+    if "cache_dir" in params or any(p.kind is p.VAR_KEYWORD for p in params.values()):
+        return cls.missing(cache_dir=cache_dir)
+    return cls.missing()
 
 
 def alignment_for(sensor: str) -> str:

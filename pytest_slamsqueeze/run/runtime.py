@@ -2,7 +2,9 @@
 
 The orchestrator only ever passes a spec path and an artifact folder, so the
 local runtime (a subprocess placed in the run's cgroup before it execs) and a
-container runtime are interchangeable.
+container runtime are interchangeable. Which program runs is the spec's
+``system.runner`` (see :func:`runner_argv`): the Python runner, or a C++ one
+built on ``native/slamsqueeze_runner.hpp``; a runtime does not care which.
 """
 
 from __future__ import annotations
@@ -13,7 +15,24 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+
+from pytest_slamsqueeze.core.spec import RunSpec
 from typing import Callable, Protocol
+
+
+PYTHON_RUNNER = ("-m", "pytest_slamsqueeze.run.runner")
+
+
+def runner_argv(spec_path: Path, python: str | None = None) -> list[str]:
+    """The command that runs ``spec_path``: ``system.runner + [spec_path]``, or the Python runner.
+
+    Every runtime starts exactly this (a container runtime maps its paths), so
+    what runs does not depend on where it runs.
+    """
+    runner = list(RunSpec.read(spec_path).system.runner)
+    if not runner:
+        runner = [python or sys.executable, *PYTHON_RUNNER]
+    return [*runner, str(spec_path)]
 
 
 class RunnerHandle(Protocol):
@@ -83,7 +102,7 @@ class LocalRuntime:
         full_env.update(env)
         full_env.setdefault("PYTHONUNBUFFERED", "1")
         popen = subprocess.Popen(
-            [self.python, "-m", "pytest_slamsqueeze.run.runner", str(spec_path)],
+            runner_argv(spec_path, self.python),
             stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
             env=full_env, cwd=str(out_dir), preexec_fn=preexec, start_new_session=True,
         )

@@ -22,7 +22,7 @@ import pytest
 
 from pytest_slamsqueeze.surface import junit
 from pytest_slamsqueeze.surface import options as opts
-from pytest_slamsqueeze.run.adapter import alignment_for, known_systems, load_adapter
+from pytest_slamsqueeze.run.adapter import alignment_for, known_systems, load_adapter, missing_for
 from pytest_slamsqueeze.datasets import DatasetError, Sequence, open_dataset
 from pytest_slamsqueeze.surface.host import Host
 from pytest_slamsqueeze.surface.matrix import MatrixPoint
@@ -198,7 +198,7 @@ class SqueezeSession:
             cls = load_adapter(point.system)
         except (ValueError, ImportError, AttributeError, TypeError) as exc:
             return f"SLAM system {point.system!r} cannot be loaded: {exc}"
-        missing = cls.missing()
+        missing = missing_for(cls, self.cache_dir)
         if missing:
             return f"{point.system}: {missing}"
         handle = self.dataset(*point.dataset)
@@ -259,7 +259,8 @@ class SqueezeSession:
             spec = RunSpec(
                 run_id=run_id,
                 system=SystemSpec(name=point.system_name, sensor=sensor, options=options,
-                                  adapter=point.system if ":" in point.system else ""),
+                                  adapter=point.system if ":" in point.system else "",
+                                  runner=list(cls.runner(self.cache_dir))),
                 dataset=DatasetSpec(kind=handle.kind, path=handle.path, first=frames[0].index, count=len(frames),
                                     preload=bool(self.setting(point, "preload"))),
                 deadline=deadline, out_dir=str(cell_dir / f"r{k + 1}"),
