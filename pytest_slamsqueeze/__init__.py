@@ -12,7 +12,7 @@ from typing import Any
 
 __version__ = "0.1.0"
 _EXPORTS = {
-    "SystemAdapter": "run.adapter", "TrackOutput": "run.adapter", "assert_run": "evaluation.assertions",
+    "SystemAdapter": "run.adapter", "NativeAdapter": "run.adapter", "TrackOutput": "run.adapter", "assert_run": "evaluation.assertions",
     "Cell": "evaluation.results", "RunResult": "evaluation.results", "Scenario": "constraints.scenario",
     "inline": "constraints.scenario",
 }
