@@ -35,8 +35,8 @@ TESTS = Path(__file__).resolve().parent
 sys.path.insert(0, str(TESTS))
 import trivial_system  # noqa: E402
 
-RATE = 10.0
-BUSY = 0.17
+RATE = 5.0  # a period of 200 ms: requests sit 100 ms off the arrival grid, which load on 2 cores does not shift
+BUSY = 0.34
 
 
 def _why_not_buildable() -> str | None:
