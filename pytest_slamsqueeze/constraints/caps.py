@@ -22,13 +22,13 @@ MiB/s, and one core is 100 ms of CPU time per 100 ms period.
 from __future__ import annotations
 
 import errno
-import math
 import os
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from typing import Any, Generic, Mapping, TypeVar
 
 from pytest_slamsqueeze.constraints.cgroups import V1_UNLIMITED, CgroupUnavailable, Group
+from pytest_slamsqueeze.core import capkinds
 
 PERIOD_US = 100_000
 MIN_QUOTA_US = 1_000  # the kernel refuses smaller cfs quotas
@@ -43,16 +43,6 @@ class CapNotApplied(RuntimeError):
 
 class CapUnavailable(CgroupUnavailable):
     """This host cannot enforce the cap; the message says what is missing."""
-
-
-def check_value(cap: str, value: Any, unit: str) -> float:
-    """A cap must be a finite number above zero; anything else is a user error."""
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ValueError(f"{cap} cap must be a number of {unit}, got {value!r}")
-    v = float(value)
-    if math.isnan(v) or math.isinf(v) or v <= 0:
-        raise ValueError(f"{cap} cap must be a finite number of {unit} above 0, got {value!r}")
-    return v
 
 
 class Cap(ABC, Generic[T]):
@@ -162,7 +152,7 @@ class CpuCap(Cap[float]):
     controller = "cpu"
 
     def validate(self, value: Any) -> float:
-        v = check_value(self.name, value, self.unit)
+        v = capkinds.KINDS["cpu"].check(value, "CPU cap")
         if quota_us(v) < MIN_QUOTA_US:
             raise ValueError(f"CPU cap {v} cores is below the kernel's minimum quota of "
                              f"{MIN_QUOTA_US} us per {PERIOD_US} us period ({MIN_QUOTA_US / PERIOD_US} cores)")
@@ -226,7 +216,7 @@ class MemoryCap(Cap[float]):
     controller = "memory"
 
     def validate(self, value: Any) -> float:
-        return check_value(self.name, value, self.unit)
+        return capkinds.KINDS["memory_mb"].check(value, "memory cap")
 
     @staticmethod
     def bytes_of(mb: float) -> int:
@@ -387,8 +377,9 @@ class DiskIOCap(Cap[IORate]):
             raise ValueError(f"disk cap must be an IORate(read_mbps, write_mbps), got {value!r}")
         if value.read_mbps is None and value.write_mbps is None:
             raise ValueError("disk cap needs a read or a write rate (MB/s); use remove() for none")
-        r = None if value.read_mbps is None else check_value("disk read", value.read_mbps, self.unit)
-        w = None if value.write_mbps is None else check_value("disk write", value.write_mbps, self.unit)
+        r = None if value.read_mbps is None else capkinds.KINDS["disk_read_mbps"].check(value.read_mbps, "disk read cap")
+        w = None if value.write_mbps is None else capkinds.KINDS["disk_write_mbps"].check(value.write_mbps,
+                                                                                          "disk write cap")
         return IORate(r, w)
 
     def describe(self, value: IORate | None) -> str:
@@ -446,16 +437,12 @@ class DiskIOCap(Cap[IORate]):
 # --------------------------------------------------------------------------- a phase's caps
 
 
-CGROUP_KEYS = ("cpu", "memory_mb", "disk_read_mbps", "disk_write_mbps")
-OTHER_KEYS = ("gpu_memory_mb", "gpu_sm_pct")  # HAMi-core's business, not a cgroup's
-
-
 class CapSet:
     """The cgroup caps of one group across phases, keyed as in ``spec.Phase.caps``.
 
     ``set`` applies a phase: caps named are applied or changed in place, caps
-    the previous phase had and this one omits are removed. GPU keys are left
-    to the GPU cap controller.
+    the previous phase had and this one omits are removed. Kinds whose backend
+    is not the cgroup (``core.capkinds``: the GPU ones) are left to theirs.
     """
 
     def __init__(self, group: Group, disk_path: str | None = None) -> None:
@@ -466,9 +453,9 @@ class CapSet:
         self.active: dict[str, Any] = {}
 
     def set(self, caps: Mapping[str, float]) -> dict[str, Any]:
-        unknown = set(caps) - set(CGROUP_KEYS) - set(OTHER_KEYS)
+        unknown = capkinds.unknown(caps)
         if unknown:
-            raise ValueError(f"unknown cap(s) {sorted(unknown)}; known: {', '.join(CGROUP_KEYS + OTHER_KEYS)}")
+            raise ValueError(f"unknown cap(s) {unknown}; known: {', '.join(capkinds.KEYS)}")
         if "cpu" in caps:
             self.cpu.change(self.group, caps["cpu"])
         elif "cpu" in self.active:

@@ -49,7 +49,6 @@ from __future__ import annotations
 
 import fcntl
 import json
-import math
 import os
 import struct
 import sys
@@ -58,7 +57,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
 
-GPU_KEYS = ("gpu_memory_mb", "gpu_sm_pct")
+from pytest_slamsqueeze.core import capkinds
+
 HAMI_LOCK_DIR = Path("/tmp/vgpulock")  # hard-coded in HAMi-core's src/utils.c (unified_lock)
 HAMI_LOCK_NAME = "lock"
 HAMI_DEFAULT_CACHE = Path("/tmp/cudevshr.cache")  # MULTIPROCESS_SHARED_REGION_CACHE_DEFAULT
@@ -83,20 +83,14 @@ class GpuCapError(ValueError):
 
 
 def gpu_caps(caps: Mapping[str, Any]) -> dict[str, int]:
-    """The GPU keys of ``caps``, checked: whole MB >= 1, whole per cent 1..100."""
+    """The GPU keys of ``caps``, checked by the cap registry: whole MB >= 1, whole per cent 1..100."""
     out: dict[str, int] = {}
-    if caps.get("gpu_memory_mb") is not None:
-        v = caps["gpu_memory_mb"]
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v != int(v) or v < 1:
-            raise GpuCapError(f"gpu_memory_mb must be a whole number of MB >= 1, got {v!r}")
-        out["gpu_memory_mb"] = int(v)
-    if caps.get("gpu_sm_pct") is not None:
-        v = caps["gpu_sm_pct"]
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v != int(v) \
-                or not 1 <= v <= 100:
-            raise GpuCapError(f"gpu_sm_pct must be a whole per cent within 1..100, got {v!r} "
-                              "(HAMi-core reads 0 as 'no limit')")
-        out["gpu_sm_pct"] = int(v)
+    for key, value in capkinds.of(caps, capkinds.HAMI).items():
+        try:
+            out[key] = int(capkinds.KINDS[key].check(value))
+        except capkinds.CapValueError as exc:
+            hint = " (HAMi-core reads 0 as 'no limit')" if key == "gpu_sm_pct" else ""
+            raise GpuCapError(f"{exc}{hint}") from None
     return out
 
 

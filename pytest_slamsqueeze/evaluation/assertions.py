@@ -10,6 +10,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+from pytest_slamsqueeze.core import capkinds
 from pytest_slamsqueeze.evaluation.results import Cell, RunResult
 
 THRESHOLDS = ("max_frame_loss_pct", "min_poses", "max_ate_m", "max_spe_m")
@@ -23,15 +24,6 @@ def _fmt(v: float | None, unit: str, digits: int = 3) -> str:
     if v is None:
         return "n/a"
     return f"{v:.{digits}f}{unit}" if unit != "" else f"{v:.0f}"
-
-
-def _caps_text(caps: dict[str, Any]) -> str:
-    units = {"cpu": " cores", "memory_mb": " MB", "disk_read_mbps": " MB/s read", "disk_write_mbps": " MB/s write",
-             "gpu_memory_mb": " MB GPU", "gpu_sm_pct": " % GPU SM"}
-    def unit(k: str, v: float) -> str:
-        return " core" if k == "cpu" and v == 1 else units.get(k, "")
-
-    return ", ".join(f"{k.split('_')[0]} {v:g}{unit(k, v)}" for k, v in caps.items()) or "none"
 
 
 def check(result: Cell | RunResult, *, max_frame_loss_pct: float | None = None, min_poses: float | None = None,
@@ -81,5 +73,5 @@ def assert_run(result: Cell | RunResult, *, max_frame_loss_pct: float | None = N
     runs = len(result.runs) if isinstance(result, Cell) else 1
     lines = [f"{name}: {len(bad)} of {len(rows)} checks failed ({runs} run{'s' if runs != 1 else ''})"]
     lines += rows
-    lines.append(f"  caps: {_caps_text(caps)}; artifacts: {folder}")
+    lines.append(f"  caps: {capkinds.text(caps)}; artifacts: {folder}")
     raise SlamAssertionError("\n".join(lines))

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
+from pytest_slamsqueeze.core import capkinds
 from pytest_slamsqueeze.evaluation import metrics
 from pytest_slamsqueeze.constraints import pagecache
 from pytest_slamsqueeze.constraints.caps import CapNotApplied, CapSet, CapUnavailable, binding, compete_as_tasks, oom_kills, pin_cpus
@@ -211,10 +212,10 @@ class Orchestrator:
                 if self.cpus:
                     pin_cpus(group, self.cpus)
                 capset = CapSet(group, disk_path=spec.dataset.path)
-            elif any(k in p.caps for p in spec.phases for k in ("cpu", "memory_mb", "disk_read_mbps", "disk_write_mbps")):
+            elif any(capkinds.of(p.caps, capkinds.CGROUP) for p in spec.phases):
                 raise CapUnavailable(self.cgroup_reason or "cgroups are not available on this host")
             if capset is not None:
-                capset.set(_cgroup_caps(spec.phases[0].caps))
+                capset.set(capkinds.of(spec.phases[0].caps, capkinds.CGROUP))
             sampler = Sampler({}, spec.telemetry_interval_s, out / "telemetry.csv",
                               pids=lambda name: self._pids(name, group, workloads), gpu=GpuProbe())
             wctx = WorkloadContext(out_dir=out, dataset_kind=spec.dataset.kind, dataset_path=spec.dataset.path,
@@ -251,7 +252,7 @@ class Orchestrator:
                         phase_index += 1
                         phase = spec.phases[phase_index]
                         if capset is not None:
-                            capset.set(_cgroup_caps(phase.caps))
+                            capset.set(capkinds.of(phase.caps, capkinds.CGROUP))
                         workloads.apply(phase, previous)
                         phase_started = time.monotonic()
                         transitions.append({"phase": phase.name, "index": phase_index, "t": phase_started,
@@ -369,10 +370,6 @@ def evict_from_page_cache(frames: list[FrameRef]) -> int:
     stayed resident.
     """
     return pagecache.evict(path for frame in frames for path in frame.paths.values())
-
-
-def _cgroup_caps(caps: dict[str, float]) -> dict[str, float]:
-    return {k: v for k, v in caps.items() if k in ("cpu", "memory_mb", "disk_read_mbps", "disk_write_mbps")}
 
 
 def _read_json(path: Path) -> dict[str, Any]:

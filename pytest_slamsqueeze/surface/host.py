@@ -13,6 +13,7 @@ from typing import Any
 
 import pytest
 
+from pytest_slamsqueeze.core import capkinds
 from pytest_slamsqueeze.surface.matrix import MatrixPoint
 from pytest_slamsqueeze.constraints.scenario import Scenario
 
@@ -28,9 +29,8 @@ class Host:
         if self.cg is None:
             return None
         backend = self.cg.backend
-        need = {"cpu": "cpu", "memory_mb": "memory", "disk_read_mbps": "io", "disk_write_mbps": "io"}
         for phase in scenario.phases:
-            wanted = {need[k] for k in phase.caps if k in need}
+            wanted = {capkinds.KINDS[k].controller for k in capkinds.of(phase.caps, capkinds.CGROUP)}
             if phase.on_exit == "pause" and backend.version == 1:
                 wanted.add("freezer")
             for controller in sorted(wanted):

@@ -17,7 +17,8 @@ from typing import Any
 
 import pytest
 
-from pytest_slamsqueeze.constraints.scenario import CAP_KEYS, Scenario, ScenarioError, inline
+from pytest_slamsqueeze.constraints.scenario import Scenario, ScenarioError, inline
+from pytest_slamsqueeze.core.capkinds import KEYS as CAP_KEYS
 
 DEFAULT_SENSOR = {"tum": "rgbd"}  # every other kind: stereo
 RUN_OVERRIDES = ("repeats", "rate", "capacity", "policy", "warmup", "frames", "first_frame", "timeout",

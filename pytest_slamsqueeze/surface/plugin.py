@@ -13,6 +13,7 @@ from typing import Any, Callable
 
 import pytest
 
+from pytest_slamsqueeze.core import capkinds
 from pytest_slamsqueeze.surface import matrix as matrix_mod
 from pytest_slamsqueeze.surface import options as opts
 from pytest_slamsqueeze.evaluation.assertions import THRESHOLDS, assert_run
@@ -23,8 +24,8 @@ from pytest_slamsqueeze.surface.session import STASH, DatasetHandle, SqueezeSess
 MARKERS = [
     "slam(system=None, sensor=None, dataset=None): the SLAM system(s), sensor mode(s) and dataset(s) "
     "(KIND:PATH) a test runs; each may be a list (matrix axes)",
-    "squeeze(*columns, cpu=None, memory_mb=None, disk_read_mbps=None, disk_write_mbps=None, gpu_memory_mb=None, "
-    "gpu_sm_pct=None, workload=None, deadline=True, scenario=None, columns=None, experiment=None, repeats=None, "
+    "squeeze(*columns, " + "".join(f"{k}=None, " for k in capkinds.KEYS) +
+    "workload=None, deadline=True, scenario=None, columns=None, experiment=None, repeats=None, "
     "rate=None, capacity=None, policy=None, warmup=None, frames=None): the constraint settings; list values are "
     "axes of the matrix",
     "slam_assert(max_frame_loss_pct=None, min_poses=None, max_ate_m=None, max_spe_m=None, must_succeed=True): "

@@ -20,6 +20,7 @@ from typing import Any, Iterator
 
 import pytest
 
+from pytest_slamsqueeze.core import capkinds
 from pytest_slamsqueeze.surface import junit
 from pytest_slamsqueeze.surface import options as opts
 from pytest_slamsqueeze.run.adapter import alignment_for, known_systems, load_adapter, missing_for
@@ -208,8 +209,7 @@ class SqueezeSession:
         reason = handle.sequence.supports(sensor)
         if reason:
             return reason
-        needs_cgroups = any(k in p.caps for p in point.scenario.phases
-                            for k in ("cpu", "memory_mb", "disk_read_mbps", "disk_write_mbps"))
+        needs_cgroups = any(capkinds.of(p.caps, capkinds.CGROUP) for p in point.scenario.phases)
         needs_cgroups |= any(p.workloads for p in point.scenario.phases)
         self.orchestrator()
         if needs_cgroups and self._cg is None:
