@@ -20,7 +20,7 @@ paper's E6::
       - name: squeeze
         until_frame: 50%       # or a frame index of the selection (150), or duration_s: 12.5
         caps: {cpu: 0.5}       # cpu (cores), memory_mb, disk_read_mbps, disk_write_mbps,
-                               # gpu_memory_mb, gpu_sm_pct (<= 100)
+                               # gpu_memory_mb, gpu_sm_pct (<= 100): see core.capkinds
       - name: released         # the last phase has no end: it lasts until the run does
         workloads:
           - {kind: stress-cpu, workers: 4}
@@ -51,6 +51,7 @@ Shares that become frame indices are checked against the selection by
 
 from __future__ import annotations
 
+import dataclasses
 import difflib
 import math
 import re
@@ -62,16 +63,10 @@ from typing import Any, NoReturn
 import yaml
 from yaml.nodes import MappingNode, Node, ScalarNode, SequenceNode
 
+from pytest_slamsqueeze.core import capkinds
+from pytest_slamsqueeze.core.capkinds import KEYS as CAP_KEYS
 from pytest_slamsqueeze.core.spec import Phase
 
-CAP_KEYS = {
-    "cpu": "cores",
-    "memory_mb": "MB",
-    "disk_read_mbps": "MB/s",
-    "disk_write_mbps": "MB/s",
-    "gpu_memory_mb": "MB",
-    "gpu_sm_pct": "%",
-}
 WORKLOAD_KINDS = ("stress-cpu", "stress-stream", "stress-vm", "squeezegpu", "cotenant")
 ON_EXIT = ("stop", "pause")
 TOP_KEYS = ("name", "experiment", "deadline", "phases")
@@ -82,32 +77,24 @@ class ScenarioError(ValueError):
     """A scenario that cannot run; the message names the file, line and field where known."""
 
 
-@dataclass
-class ScenarioPhase:
-    name: str
-    caps: dict[str, float] = field(default_factory=dict)
-    workloads: list[dict[str, Any]] = field(default_factory=list)
-    duration_s: float | None = None
-    until_frame: int | None = None
-    until_share: float | None = None  # 0..1 of the selection
-    on_exit: str = "stop"
-    end_line: int | None = field(default=None, compare=False, repr=False)  # of until_frame in the file
+ScenarioPhase = Phase  # a scenario's phases are the run spec's, shares unresolved
 
 
 @dataclass
 class Scenario:
     name: str
-    phases: list[ScenarioPhase]
+    phases: list[Phase]
     deadline: bool = True
     source: str | None = None  # the YAML file, when there is one
     experiment: str | None = None
+    end_lines: dict[int, int] = field(default_factory=dict, compare=False, repr=False)  # phase -> line of its end
 
     @property
     def slug(self) -> str:
         """The id part: the scenario file's stem, else caps/workloads (``cpu0.5``, ``no-deadline``)."""
         if self.source:
             return Path(self.source).stem
-        first = self.phases[0] if self.phases else ScenarioPhase(name="run")
+        first = self.phases[0] if self.phases else Phase()
         if len(self.phases) > 1:
             return self.name
         return label_for(first.caps, first.workloads, self.deadline)
@@ -138,13 +125,13 @@ class Scenario:
                     self._fail_end(i, p, f"expected a frame after {last_end} (where phase {last_name!r} ends), "
                                          f"got {got}")
                 last_end, last_name = until, p.name
-            out.append(Phase(name=p.name, caps=dict(p.caps), workloads=[dict(w) for w in p.workloads],
-                             duration_s=p.duration_s, until_frame=until, on_exit=p.on_exit))
+            out.append(dataclasses.replace(p, caps=dict(p.caps), workloads=[dict(w) for w in p.workloads],
+                                           until_frame=until, until_share=None))
         return out
 
-    def _fail_end(self, index: int, phase: ScenarioPhase, message: str) -> NoReturn:
+    def _fail_end(self, index: int, phase: Phase, message: str) -> NoReturn:
         if self.source:
-            where = self.source + (f":{phase.end_line}" if phase.end_line else "")
+            where = self.source + (f":{self.end_lines[index]}" if index in self.end_lines else "")
         else:
             where = f"scenario {self.name!r}"
         raise ScenarioError(f"{where}: phases[{index}].until_frame: {message}")
@@ -156,9 +143,7 @@ def _fmt_number(v: float) -> str:
 
 def label_for(caps: dict[str, float], workloads: list[dict[str, Any]], deadline: bool) -> str:
     """Readable id part, e.g. ``cpu0.5``, ``mem200``, ``stress-cpu8``, ``no-deadline``."""
-    short = {"cpu": "cpu", "memory_mb": "mem", "disk_read_mbps": "rd", "disk_write_mbps": "wr",
-             "gpu_memory_mb": "gpumem", "gpu_sm_pct": "gpusm"}
-    parts = [f"{short[k]}{_fmt_number(v)}" for k, v in caps.items()]
+    parts = [f"{capkinds.KINDS[k].label}{_fmt_number(v)}" for k, v in caps.items()]
     for w in workloads:
         size = w.get("workers", w.get("duty_cycle", w.get("model", "")))
         parts.append(f"{w['kind']}{size}")
@@ -212,9 +197,8 @@ def _size_or_share(v: Any) -> bool:
 
 
 def _cap_field(key: str) -> _Field:
-    if key == "gpu_sm_pct":
-        return _Field("a number > 0 and at most 100 (%)", lambda v: _is_number(v) and 0 < v <= 100)
-    return _Field(f"a number > 0 ({CAP_KEYS[key]})", lambda v: _is_number(v) and v > 0)
+    kind = capkinds.KINDS[key]
+    return _Field(kind.expected, lambda v: kind.problem(v) is None)
 
 
 _NAME = _Field("a non-empty name", _is_text)
@@ -322,11 +306,10 @@ def check_cap(key: str, value: Any, where: str = "") -> float:
     prefix = f"{where}: " if where else ""
     if key not in CAP_KEYS:
         raise ScenarioError(f"{prefix}unknown cap {key!r}; expected one of {', '.join(CAP_KEYS)}")
-    if not _is_number(value) or value <= 0:
-        raise ScenarioError(f"{prefix}cap {key} must be a number > 0 ({CAP_KEYS[key]}), got {value!r}")
-    if key == "gpu_sm_pct" and value > 100:
-        raise ScenarioError(f"{prefix}cap gpu_sm_pct must be at most 100, got {value!r}")
-    return float(value)
+    try:
+        return capkinds.KINDS[key].check(value, f"cap {key}")
+    except capkinds.CapValueError as exc:
+        raise ScenarioError(f"{prefix}{exc}") from None
 
 
 def check_workloads(workloads: list[dict[str, Any]], where: str = "") -> list[dict[str, Any]]:
@@ -350,7 +333,7 @@ def inline(caps: dict[str, Any] | None = None, workloads: list[dict[str, Any]] |
     checked = {k: check_cap(k, v) for k, v in (caps or {}).items() if v is not None}
     wl = check_workloads(list(workloads or []))
     return Scenario(name=name or label_for(checked, wl, deadline), deadline=deadline,
-                    phases=[ScenarioPhase(name="run", caps=checked, workloads=wl)], experiment=experiment)
+                    phases=[Phase(name="run", caps=checked, workloads=wl)], experiment=experiment)
 
 
 # -- files -------------------------------------------------------------------------
@@ -542,13 +525,16 @@ class _Reader:
             self.expect(node, "phases", "a non-empty list of phases")
         phases = [self.phase(n, f"phases[{i}]", last=i == len(node.value) - 1) for i, n in enumerate(node.value)]
         self.check_order(node.value, phases)
-        return Scenario(name=name, phases=phases, deadline=deadline, source=self.source, experiment=experiment)
+        ends = {i: self.mapping(n, "", None, "")["until_frame"][1].start_mark.line + 1
+                for i, n in enumerate(node.value) if "until_frame" in self.mapping(n, "", None, "")}
+        return Scenario(name=name, phases=phases, deadline=deadline, source=self.source, experiment=experiment,
+                        end_lines=ends)
 
-    def phase(self, node: Node, path: str, last: bool) -> ScenarioPhase:
+    def phase(self, node: Node, path: str, last: bool) -> Phase:
         fields = self.mapping(node, path, PHASE_KEYS, "a phase (a mapping with 'name' and its end)")
         if "name" not in fields:
             self.fail(node, path, "expected a 'name' for the phase (it labels the phase in the results)")
-        phase = ScenarioPhase(name=self.checked(fields["name"][1], _join(path, "name"), _NAME))
+        phase = Phase(name=self.checked(fields["name"][1], _join(path, "name"), _NAME))
         ends = [k for k in ("until_frame", "duration_s") if k in fields]
         if last and ends:
             self.fail(fields[ends[0]][0], _join(path, ends[0]),
@@ -576,7 +562,7 @@ class _Reader:
                                          _Field("stop or pause", lambda v: v in ON_EXIT))
         return phase
 
-    def until_frame(self, node: Node, path: str, phase: ScenarioPhase) -> None:
+    def until_frame(self, node: Node, path: str, phase: Phase) -> None:
         value = self.value(node, path)
         share = _share(value)
         if _is_int(value) and value >= 1:
@@ -588,7 +574,6 @@ class _Reader:
         else:
             self.fail(node, path, f"expected a frame index (an integer >= 1) or a share of the selection "
                                   f"like '30%', got {_got(value)}")
-        phase.end_line = node.start_mark.line + 1
 
     def caps(self, node: Node, path: str) -> dict[str, float]:
         fields = self.mapping(node, path, CAP_KEYS, "a mapping of caps, e.g. {cpu: 0.5}")
@@ -617,7 +602,7 @@ class _Reader:
             self.fail(at, f"{path}[{dup}].name", f"{_DUPLICATE_WORKLOAD}, got {_workload_names(out)[dup]!r}")
         return out
 
-    def check_order(self, nodes: list[Node], phases: list[ScenarioPhase]) -> None:
+    def check_order(self, nodes: list[Node], phases: list[Phase]) -> None:
         """Unique names, and frame ends that grow: the checks that need more than one phase."""
         seen: dict[str, int] = {}
         last_index: tuple[int, str] | None = None

@@ -48,11 +48,14 @@ class SystemSpec:
 
 @dataclass
 class Phase:
-    """One stretch of a run with its caps and workloads.
+    """One stretch of a run with its caps and workloads: the one phase type of scenarios and run specs.
 
     A phase ends after ``duration_s`` seconds, at frame ``until_frame`` (an index
-    into the selection) or never (the last phase). ``caps`` keys: cpu (cores),
-    memory_mb, disk_read_mbps, disk_write_mbps, gpu_memory_mb, gpu_sm_pct.
+    into the selection), at ``until_share`` of the selection (a scenario's
+    ``until_frame: 30%``, until ``Scenario.resolve`` turns it into an index) or
+    never (the last phase). ``caps`` keys are the cap registry's
+    (``core.capkinds``): cpu (cores), memory_mb, disk_read_mbps,
+    disk_write_mbps, gpu_memory_mb, gpu_sm_pct.
     """
 
     name: str = "run"
@@ -61,6 +64,7 @@ class Phase:
     duration_s: float | None = None
     until_frame: int | None = None
     on_exit: str = "stop"  # what happens to this phase's workloads if the next omits them: stop | pause
+    until_share: float | None = None  # 0..1 of the selection; None in a run spec (resolved to until_frame)
 
 
 @dataclass
@@ -77,7 +81,11 @@ class RunSpec:
     labels: dict[str, Any] = field(default_factory=dict)  # cell, repeat, column: for reports only
 
     def to_json(self) -> str:
-        return json.dumps(asdict(self), indent=2, sort_keys=True)
+        d = asdict(self)
+        for p in d["phases"]:  # a run's phases end at frames: shares were resolved against its selection
+            if p.pop("until_share") is not None:
+                raise ValueError(f"phase {p['name']!r} ends at a share of the selection; resolve it first")
+        return json.dumps(d, indent=2, sort_keys=True)
 
     def write(self, path: str | Path | None = None) -> Path:
         path = Path(path) if path else Path(self.out_dir) / "spec.json"

@@ -30,7 +30,7 @@ from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import BinaryIO, TextIO
 
-POLICIES = ("drop_oldest", "drop_newest")
+from pytest_slamsqueeze.core.spec import POLICIES  # re-exported: the deadline's policies are the run spec's
 
 Clock = Callable[[], float]
 Sleep = Callable[[float], None]

@@ -17,8 +17,8 @@ from typing import Any, Callable
 import pytest
 
 from pytest_slamsqueeze.core.spec import POLICIES
+from pytest_slamsqueeze.datasets import KINDS as DATASET_KINDS, DatasetError, parse_dataset_arg
 
-DATASET_KINDS = ("euroc", "tum", "kitti", "synthetic")
 EMBEDDED = "embedded"
 
 
@@ -106,7 +106,7 @@ def _tolerances(s: str) -> dict[str, float]:
 
 
 OPTIONS = [
-    Option("dataset", "dataset as KIND:PATH (KIND: euroc, tum, kitti, synthetic; 'synthetic:embedded' renders "
+    Option("dataset", f"dataset as KIND:PATH (KIND: {', '.join(DATASET_KINDS)}; 'synthetic:embedded' renders "
            "the default sequence); repeat for several", default=[f"synthetic:{EMBEDDED}"], multiple=True),
     Option("data-root", "folder that relative dataset paths are resolved against", default=None),
     Option("systems", "comma-separated SLAM systems to run (default: every installed one)", default=None),
@@ -198,12 +198,12 @@ def resolve(config: pytest.Config) -> Settings:
 
 
 def parse_dataset(text: str, data_root: str | None, source: str = "--squeeze-dataset") -> tuple[str, str]:
-    kind, sep, path = text.partition(":")
-    if not sep or kind not in DATASET_KINDS or not path:
-        raise OptionError(f"{source}: {text!r} is not KIND:PATH with KIND one of {', '.join(DATASET_KINDS)}")
-    if kind == "synthetic" and path == EMBEDDED:
-        return kind, path
-    p = Path(path).expanduser()
+    try:
+        kind, p = parse_dataset_arg(text)
+    except DatasetError:
+        raise OptionError(f"{source}: {text!r} is not KIND:PATH with KIND one of {', '.join(DATASET_KINDS)}") from None
+    if kind == "synthetic" and text.partition(":")[2] == EMBEDDED:
+        return kind, EMBEDDED
     if not p.is_absolute() and data_root:
         p = Path(data_root).expanduser() / p
     if not p.exists():
