@@ -36,11 +36,15 @@ later phase that lists the same workload with the same settings resumes it.
 Workloads (``kind`` and that kind's fields; ``name`` is optional and unique in
 its phase, except for the co-tenant, where it picks the model):
 
-- ``stress-cpu``: ``workers`` (>= 1), ``method`` (stress-ng CPU method, default double)
-- ``stress-stream``: ``workers``, ``l3_size`` (e.g. ``32M``)
-- ``stress-vm``: ``workers``, ``bytes`` (``512M`` or a share of memory, ``50%``)
-- ``squeezegpu``: ``duty_cycle`` (0..1), ``matmul_n`` (default 4096), ``vram_mb`` (>= 0), ``device`` (cuda | cpu)
+- ``stress-cpu``: ``workers`` (>= 1), ``method`` (stress-ng CPU method, default double), ``timeout_s``
+- ``stress-stream``: ``workers``, ``l3_size`` (e.g. ``32M``), ``timeout_s``
+- ``stress-vm``: ``workers``, ``bytes`` (``512M`` or a whole per cent of memory, ``50%``), ``timeout_s``
+- ``squeezegpu``: ``duty_cycle`` (0..1), ``matmul_n`` (default 4096), ``vram_mb`` (>= 0), ``device``
+  (cuda | cuda:N | cpu), ``period_s``, ``dtype``, ``backend``, ``threads``, ``timeout_s``
 - ``cotenant``: ``model`` (flow | sam3, default flow), ``prompt``, ``checkpoint``
+
+The fields, their defaults and the values they take are the workload schema's
+(``constraints.workloads.schema``), which the workload classes use too.
 
 The whole file is checked before anything starts. A problem is reported as
 ``FILE:LINE: FIELD: expected ..., got ...``, e.g.
@@ -63,11 +67,11 @@ from typing import Any, NoReturn
 import yaml
 from yaml.nodes import MappingNode, Node, ScalarNode, SequenceNode
 
+from pytest_slamsqueeze.constraints.workloads import schema as workload_schema
 from pytest_slamsqueeze.core import capkinds
 from pytest_slamsqueeze.core.capkinds import KEYS as CAP_KEYS
 from pytest_slamsqueeze.core.spec import Phase
 
-WORKLOAD_KINDS = ("stress-cpu", "stress-stream", "stress-vm", "squeezegpu", "cotenant")
 ON_EXIT = ("stop", "pause")
 TOP_KEYS = ("name", "experiment", "deadline", "phases")
 PHASE_KEYS = ("name", "until_frame", "duration_s", "caps", "workloads", "on_exit")
@@ -187,42 +191,12 @@ def _share(v: Any) -> float | None:
     return float(m.group(1)) / 100 if m else None
 
 
-def _size(v: Any) -> bool:
-    return (_is_int(v) and v >= 1) or (isinstance(v, str) and bool(_SIZE.match(v)))
-
-
-def _size_or_share(v: Any) -> bool:
-    share = _share(v)
-    return _size(v) or (share is not None and 0 < share <= 1)
-
-
 def _cap_field(key: str) -> _Field:
     kind = capkinds.KINDS[key]
     return _Field(kind.expected, lambda v: kind.problem(v) is None)
 
 
 _NAME = _Field("a non-empty name", _is_text)
-_WORKERS = _Field("an integer >= 1 (stress-ng workers)", lambda v: _is_int(v) and v >= 1, required=True)
-WORKLOAD_FIELDS: dict[str, dict[str, _Field]] = {
-    "stress-cpu": {"name": _NAME, "workers": _WORKERS,
-                   "method": _Field("a stress-ng CPU method, e.g. 'double'", _is_text)},
-    "stress-stream": {"name": _NAME, "workers": _WORKERS,
-                      "l3_size": _Field("a size like '32M' (bytes, optionally with K, M or G)", _size)},
-    "stress-vm": {"name": _NAME, "workers": _WORKERS,
-                  "bytes": _Field("a size like '512M' or a share of memory like '50%'", _size_or_share)},
-    "squeezegpu": {"name": _NAME,
-                   "duty_cycle": _Field("a number from 0 to 1 (busy share of each period)",
-                                        lambda v: _is_number(v) and 0 <= v <= 1, required=True),
-                   "matmul_n": _Field("an integer >= 1 (matrix size)", lambda v: _is_int(v) and v >= 1),
-                   "vram_mb": _Field("a number >= 0 (MB)", lambda v: _is_number(v) and v >= 0),
-                   "device": _Field("'cuda' or 'cpu'", lambda v: v in ("cuda", "cpu"))},
-    "cotenant": {"name": _NAME,
-                 "model": _Field("'flow' or 'sam3' (the co-tenant to run)", lambda v: v in ("flow", "sam3")),
-                 "prompt": _Field("a text prompt", _is_text),
-                 "checkpoint": _Field("the path of the model's weights", _is_text)},
-}
-
-
 def _got(v: Any) -> str:
     if v is None:
         return "nothing"
@@ -259,23 +233,21 @@ class _Problem:
 
 
 def _workload_problem(spec: Mapping[str, Any]) -> _Problem | None:
-    if "kind" not in spec:
-        return _Problem(None, f"missing 'kind'; {_one_of(WORKLOAD_KINDS)}")
-    kind = spec["kind"]
-    if kind not in WORKLOAD_FIELDS:
-        return _Problem("kind", f"{_one_of(WORKLOAD_KINDS)}, got {_got(kind)}{_hint(kind, WORKLOAD_KINDS)}")
-    fields = WORKLOAD_FIELDS[kind]
-    for key, value in spec.items():
-        if key == "kind":
-            continue
-        if key not in fields:
-            return _Problem(key, f"unknown field for {kind}; {_one_of(fields)}{_hint(key, fields)}", at_key=True)
-        if not fields[key].ok(value):
-            return _Problem(key, f"expected {fields[key].expected}, got {_got(value)}")
-    for key, f in fields.items():
-        if f.required and key not in spec:
-            return _Problem(None, f"missing {key!r} for {kind}; expected {f.expected}")
-    return None
+    """The workload schema's first problem with ``spec``, said as a scenario error."""
+    p = workload_schema.problem(dict(spec), scenario=True)
+    if p is None:
+        return None
+    kind = spec.get("kind")
+    if p.what == "kind":
+        if p.key is None:
+            return _Problem(None, f"missing 'kind'; expected {p.expected}")
+        return _Problem("kind", f"expected {p.expected}, got {_got(p.value)}{_hint(p.value, workload_schema.KINDS)}")
+    if p.what == "unknown":
+        names = workload_schema.fields(kind)
+        return _Problem(p.key, f"unknown field for {kind}; {_one_of(names)}{_hint(p.key, names)}", at_key=True)
+    if p.what == "missing":
+        return _Problem(None, f"missing {p.key!r} for {kind}; expected {p.expected}")
+    return _Problem(p.key, f"expected {p.expected}, got {_got(p.value)}")
 
 
 def _workload_names(workloads: Sequence[Mapping[str, Any]]) -> list[str]:

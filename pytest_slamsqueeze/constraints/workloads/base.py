@@ -12,6 +12,15 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
 
+# defaults and choices of the workload schema (schema.py), here so the workload subprocesses need no pydantic
+DEFAULT_TIMEOUT_S = 3600.0  # a safety bound: a workload that outlives a crashed orchestrator stops by itself
+DEFAULT_L3_SIZE = "32M"  # stress-ng cannot find the L3 size on these VMs and then runs far past --timeout
+DEFAULT_VM_BYTES = "256M"  # stress-ng's own default for --vm-bytes
+PERIOD_S = 0.1  # SqueezeGPU's duty-cycle period
+DTYPES = ("float32", "float16", "bfloat16")
+BACKENDS = ("auto", "torch", "numpy")
+MODELS = ("flow", "sam3")  # the co-tenants
+
 
 @dataclass
 class WorkloadContext:

@@ -36,9 +36,8 @@ from pathlib import Path
 from typing import Any, Callable, Iterator
 
 from pytest_slamsqueeze.constraints.workloads.base import WorkloadContext, WorkloadError
-from pytest_slamsqueeze.constraints.workloads.process import ProcessWorkload, SpecError, reject_unknown
-
-MODELS = ("flow", "sam3")
+from pytest_slamsqueeze.constraints.workloads.process import ProcessWorkload, SpecError
+from pytest_slamsqueeze.constraints.workloads.base import MODELS
 SAM3_REPO = "facebook/sam3"  # the Hugging Face repository the sam3 package loads from
 SAM3_CKPT = "sam3.pt"
 SAM3_INSTALL = "install it with `pip install git+https://github.com/facebookresearch/sam3`, beside PyTorch with CUDA"
@@ -289,29 +288,22 @@ def main(argv: list[str] | None = None) -> int:
 class CoTenant(ProcessWorkload):
     """The co-tenant as a workload: the module above as a subprocess in the workload's cgroup.
 
-    Spec keys: ``kind: cotenant``; ``model`` (``flow`` or ``sam3``; default
+    Spec keys (``schema.CoTenant``): ``kind: cotenant``; ``model`` (``flow`` or ``sam3``; default
     ``flow``); ``prompt`` (sam3, default ``chair``); ``checkpoint`` (sam3, a
     local weights file); ``name``, the workload's label within its phase.
     """
-
-    _KEYS = {"kind", "name", "model", "prompt", "checkpoint"}
 
     def __init__(self, spec: dict[str, Any], name: str, ctx: WorkloadContext) -> None:
         super().__init__(name, ctx)
         self.spec = spec
         where = f"workload {name!r} (cotenant)"
-        reject_unknown(spec, self._KEYS, where)
-        model = spec.get("model") or "flow"
-        if model not in MODELS:
-            raise SpecError(f"{where}: 'model' must name a co-tenant model, one of {', '.join(MODELS)}, "
-                            f"found {model!r}")
-        self.model: str = model
-        self.prompt = spec.get("prompt", "chair")
-        if not isinstance(self.prompt, str) or not self.prompt.strip():
-            raise SpecError(f"{where}: 'prompt' must be a non-empty text, found {self.prompt!r}")
-        self.checkpoint = spec.get("checkpoint")
-        if self.checkpoint is not None and not isinstance(self.checkpoint, str):
-            raise SpecError(f"{where}: 'checkpoint' must be a file path, found {self.checkpoint!r}")
+        from pytest_slamsqueeze.constraints.workloads import schema  # not at import: the subprocess needs no pydantic
+
+        m = schema.parse({**spec, "kind": "cotenant"}, where, SpecError)
+        self.model: str = m.model
+        self.prompt: str = m.prompt
+        self.checkpoint: str | None = m.checkpoint
+        model = self.model
         if not ctx.dataset_kind or not ctx.dataset_path:
             raise WorkloadError(f"{where}: the co-tenant reads the run's frames, but the run names no dataset")
         if model == "sam3":

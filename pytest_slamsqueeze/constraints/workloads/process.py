@@ -1,8 +1,8 @@
 """What every subprocess workload shares (stress-ng, SqueezeGPU, the co-tenant).
 
 Start in a new session inside the workload's cgroup, stop the whole process
-group with SIGTERM then SIGKILL, report the pids, and check specs with
-messages that name the field.
+group with SIGTERM then SIGKILL, report the pids. Specs are checked by the
+workload schema (``schema.parse``), whose messages name the field.
 """
 
 from __future__ import annotations
@@ -24,26 +24,6 @@ STOP_GRACE_S = 3.0
 
 class SpecError(WorkloadError, ValueError):
     """A workload spec that cannot be run as written; the message names the field."""
-
-
-# --------------------------------------------------------------------------- spec checks
-
-
-def spec_int(spec: dict[str, Any], key: str, where: str, default: int | None = None, minimum: int = 1) -> int:
-    value = spec.get(key, default)
-    if value is None:
-        raise SpecError(f"{where}: '{key}' is required (an integer >= {minimum})")
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise SpecError(f"{where}: '{key}' must be an integer >= {minimum}, found {value!r}")
-    if value < minimum:
-        raise SpecError(f"{where}: '{key}' must be an integer >= {minimum}, found {value}")
-    return value
-
-
-def reject_unknown(spec: dict[str, Any], allowed: set[str], where: str) -> None:
-    unknown = sorted(set(spec) - allowed)
-    if unknown:
-        raise SpecError(f"{where}: unknown key '{unknown[0]}' (known: {', '.join(sorted(allowed))})")
 
 
 # --------------------------------------------------------------------------- processes

@@ -54,15 +54,12 @@ from pathlib import Path
 from typing import Any, Callable, Protocol
 
 from pytest_slamsqueeze.constraints.workloads.base import WorkloadContext, WorkloadError
-from pytest_slamsqueeze.constraints.workloads.process import ProcessWorkload, SpecError, reject_unknown, spec_int
+from pytest_slamsqueeze.constraints.workloads.process import ProcessWorkload, SpecError
+from pytest_slamsqueeze.constraints.workloads.base import BACKENDS, DTYPES, PERIOD_S
 
-PERIOD_S = 0.1
 REPORT_EVERY_S = 1.0
-DEFAULT_TIMEOUT_S = 3600.0
 #: exit status when the backend cannot run here (no torch, no GPU), as the co-tenant uses
 EXIT_UNAVAILABLE = 3
-DTYPES = ("float32", "float16", "bfloat16")
-BACKENDS = ("auto", "torch", "numpy")
 #: comparisons of floating-point times allow one microsecond, far below a multiplication
 _EPS = 1e-6
 
@@ -458,54 +455,31 @@ def main(argv: list[str] | None = None) -> int:
 # --------------------------------------------------------------------------- the workload
 
 
-def _spec_unit(spec: dict[str, Any], key: str, where: str, default: float) -> float:
-    value = spec.get(key, default)
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0.0 <= value <= 1.0:
-        raise SpecError(f"{where}: '{key}' must be a number within [0, 1], found {value!r}")
-    return float(value)
-
-
-def _spec_seconds(spec: dict[str, Any], key: str, where: str, default: float) -> float:
-    value = spec.get(key, default)
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
-        raise SpecError(f"{where}: '{key}' must be a number of seconds > 0, found {value!r}")
-    return float(value)
-
-
 class SqueezeGpuWorkload(ProcessWorkload):
     """SqueezeGPU as a workload of a run: one process, its report in the run folder.
 
-    Spec keys: ``kind: squeezegpu``; ``matmul_n`` (4096); ``duty_cycle`` (0.5);
+    Spec keys (``schema.SqueezeGpu``): ``kind: squeezegpu``; ``matmul_n`` (4096); ``duty_cycle`` (0.5);
     ``vram_mb`` (0); ``device`` (cuda); ``period_s`` (0.1); ``dtype`` (float32);
     ``backend`` (auto); ``threads``; ``timeout_s`` (3600, a safety bound: a
     SqueezeGPU that outlives a crashed orchestrator stops by itself); ``name``.
     """
 
-    _KEYS = {"kind", "name", "matmul_n", "duty_cycle", "vram_mb", "device", "period_s", "dtype", "backend",
-             "threads", "timeout_s"}
-
     def __init__(self, spec: dict[str, Any], name: str, ctx: WorkloadContext) -> None:
         super().__init__(name, ctx)
         self.spec = spec
         where = f"workload {name!r} (squeezegpu)"
-        reject_unknown(spec, self._KEYS, where)
-        self.matmul_n = spec_int(spec, "matmul_n", where, default=4096, minimum=1)
-        self.duty_cycle = _spec_unit(spec, "duty_cycle", where, 0.5)
-        self.vram_mb = spec_int(spec, "vram_mb", where, default=0, minimum=0)
-        self.period_s = _spec_seconds(spec, "period_s", where, PERIOD_S)
-        self.timeout_s = _spec_seconds(spec, "timeout_s", where, DEFAULT_TIMEOUT_S)
-        self.threads = spec_int(spec, "threads", where, minimum=1) if "threads" in spec else None
-        self.device = spec.get("device", "cuda")
-        try:
-            _device(str(self.device))
-        except argparse.ArgumentTypeError:
-            raise SpecError(f"{where}: 'device' must be cpu, cuda or cuda:N, found {self.device!r}") from None
-        self.dtype = spec.get("dtype", "float32")
-        if self.dtype not in DTYPES:
-            raise SpecError(f"{where}: 'dtype' must be one of {', '.join(DTYPES)}, found {self.dtype!r}")
-        self.backend = spec.get("backend", "auto")
-        if self.backend not in BACKENDS:
-            raise SpecError(f"{where}: 'backend' must be one of {', '.join(BACKENDS)}, found {self.backend!r}")
+        from pytest_slamsqueeze.constraints.workloads import schema  # not at import: the subprocess needs no pydantic
+
+        m = schema.parse({**spec, "kind": "squeezegpu"}, where, SpecError)
+        self.matmul_n: int = m.matmul_n
+        self.duty_cycle: float = m.duty_cycle
+        self.vram_mb: int = m.vram_mb
+        self.period_s: float = m.period_s
+        self.timeout_s: float = m.timeout_s
+        self.threads: int | None = m.threads
+        self.device: str = m.device
+        self.dtype: str = m.dtype
+        self.backend: str = m.backend
         self.report_path = Path(ctx.out_dir) / f"squeezegpu-{name}.json"
         self._check_host()
 

@@ -20,39 +20,14 @@ import subprocess
 from typing import Any
 
 
+from pytest_slamsqueeze.constraints.workloads import schema
 from pytest_slamsqueeze.constraints.workloads.base import WorkloadContext, WorkloadError
-from pytest_slamsqueeze.constraints.workloads.process import ProcessWorkload, SpecError, reject_unknown, spec_int
+from pytest_slamsqueeze.constraints.workloads.process import ProcessWorkload, SpecError
 
 STRESS_NG = "stress-ng"
-DEFAULT_TIMEOUT_S = 3600
-#: stress-ng cannot find the L3 size on these VMs and then runs far past --timeout (DESIGN.md)
-DEFAULT_L3_SIZE = "32M"
-#: stress-ng's own default for --vm-bytes
-DEFAULT_VM_BYTES = "256M"
-
-_SIZE_RE = re.compile(r"^[1-9][0-9]*[bkmgBKMG]?$")
-_PERCENT_RE = re.compile(r"^([1-9][0-9]?|100)%$")
 # "stress-ng: metrc: [pid] cpu   3846   1.03   2.04   0.00   3726.00   1887.97"
 _METRIC_RE = re.compile(
     r"metrc:\s*\[\d+\]\s+([A-Za-z0-9_-]+)\s+(\d+)\s+([\d.]+)\s+([\d.]+)\s+([\d.]+)\s+([\d.]+)\s+([\d.]+)")
-
-
-def spec_timeout(spec: dict[str, Any], where: str) -> int:
-    value = spec.get("timeout_s", DEFAULT_TIMEOUT_S)
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
-        raise SpecError(f"{where}: 'timeout_s' must be a number of seconds > 0, found {value!r}")
-    return max(1, math.ceil(value))  # stress-ng takes whole seconds
-
-
-def spec_size(spec: dict[str, Any], key: str, where: str, default: str, percent: bool) -> str:
-    value = spec.get(key, default)
-    if isinstance(value, bool) or not isinstance(value, (str, int)):
-        raise SpecError(f"{where}: '{key}' must be a size like 100M or 1G, found {value!r}")
-    text = str(value).strip()
-    if _SIZE_RE.match(text) or (percent and _PERCENT_RE.match(text)):
-        return text
-    forms = "100M, 1G, 4096k" + (" or a share of memory such as 50%" if percent else "")
-    raise SpecError(f"{where}: '{key}' must be a size such as {forms} (suffix b, k, m or g), found {value!r}")
 
 
 # --------------------------------------------------------------------------- stress-ng
@@ -88,15 +63,14 @@ def parse_metrics(text: str) -> dict[str, dict[str, float]]:
 class StressNg(ProcessWorkload):
     """``stress-cpu``, ``stress-stream`` or ``stress-vm``, as one stress-ng process tree.
 
-    Spec keys: ``kind``; ``workers`` (default 1); ``method`` (stress-cpu, default
-    ``double``); ``l3_size`` (stress-stream, default 32M); ``bytes``
-    (stress-vm, per worker, default 256M, or a share such as 50%);
-    ``timeout_s`` (default 3600); ``name`` (the workload's name in the run).
+    Spec keys (``schema.StressCpu``, ``StressStream``, ``StressVm``): ``kind``;
+    ``workers`` (default 1); ``method`` (stress-cpu, default ``double``);
+    ``l3_size`` (stress-stream, default 32M); ``bytes`` (stress-vm, per worker,
+    default 256M, or a share such as 50%); ``timeout_s`` (default 3600);
+    ``name`` (the workload's name in the run).
     """
 
     KINDS = ("stress-cpu", "stress-stream", "stress-vm")
-    _COMMON = {"kind", "name", "workers", "timeout_s"}
-    _KEYS = {"stress-cpu": {"method"}, "stress-stream": {"l3_size"}, "stress-vm": {"bytes"}}
 
     def __init__(self, spec: dict[str, Any], name: str, ctx: WorkloadContext) -> None:
         super().__init__(name, ctx)
@@ -105,23 +79,17 @@ class StressNg(ProcessWorkload):
         where = f"workload {name!r} ({kind})"
         if kind not in self.KINDS:
             raise SpecError(f"workload {name!r}: 'kind' must be one of {', '.join(self.KINDS)}, found {kind!r}")
-        reject_unknown(spec, self._COMMON | self._KEYS[kind], where)
+        m = schema.parse(spec, where, SpecError)
         self.kind: str = kind
-        self.workers = spec_int(spec, "workers", where, default=1)
-        self.timeout_s = spec_timeout(spec, where)
+        self.workers: int = m.workers
+        self.timeout_s = max(1, math.ceil(m.timeout_s))  # stress-ng takes whole seconds
         self.args: list[str]
         if kind == "stress-cpu":
-            method = spec.get("method", "double")
-            if not isinstance(method, str) or not re.fullmatch(r"[a-z0-9_]+", method):
-                raise SpecError(f"{where}: 'method' must be a stress-ng cpu method name such as 'double', "
-                                f"found {method!r}")
-            self.args = ["--cpu", str(self.workers), "--cpu-method", method]
+            self.args = ["--cpu", str(self.workers), "--cpu-method", m.method]
         elif kind == "stress-stream":
-            l3 = spec_size(spec, "l3_size", where, DEFAULT_L3_SIZE, percent=False)
-            self.args = ["--stream", str(self.workers), "--stream-l3-size", l3]
+            self.args = ["--stream", str(self.workers), "--stream-l3-size", str(m.l3_size).strip()]
         else:
-            size = spec_size(spec, "bytes", where, DEFAULT_VM_BYTES, percent=True)
-            self.args = ["--vm", str(self.workers), "--vm-bytes", size, "--vm-keep"]
+            self.args = ["--vm", str(self.workers), "--vm-bytes", str(m.bytes).strip(), "--vm-keep"]
         exe = shutil.which(STRESS_NG)
         if exe is None:
             raise WorkloadError("stress-ng is not installed (apt-get install stress-ng)")
