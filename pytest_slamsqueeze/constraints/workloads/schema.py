@@ -18,7 +18,7 @@ import re
 from dataclasses import dataclass
 from typing import Annotated, Any, Callable
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, WrapValidator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, ValidationInfo, WrapValidator, model_validator
 from pydantic_core import PydanticCustomError
 
 from pytest_slamsqueeze.constraints.workloads.base import (BACKENDS, DEFAULT_L3_SIZE, DEFAULT_TIMEOUT_S,
@@ -31,21 +31,21 @@ _METHOD = re.compile(r"^[a-z0-9_]+$")
 _DEVICE = re.compile(r"^(cpu|cuda(:[0-9]+)?)$")
 
 
-def _number(v: Any) -> bool:
+def number(v: Any) -> bool:
     """Booleans are ints in Python but never a number of workers or seconds."""
     return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
 
 
-def _int(v: Any) -> bool:
+def integer(v: Any) -> bool:
     return isinstance(v, int) and not isinstance(v, bool)
 
 
-def _text(v: Any) -> bool:
+def text(v: Any) -> bool:
     return isinstance(v, str) and v.strip() != ""
 
 
 def _size(v: Any) -> bool:
-    return (_int(v) and v >= 1) or (isinstance(v, str) and bool(_SIZE.match(v.strip())))
+    return (integer(v) and v >= 1) or (isinstance(v, str) and bool(_SIZE.match(v.strip())))
 
 
 def _one_of(choices: tuple[str, ...]) -> Callable[[Any], bool]:
@@ -62,22 +62,22 @@ def accepts(expected: str, ok: Callable[[Any], bool], as_float: bool = False) ->
     return Annotated[Any, WrapValidator(check), Field(description=expected)]
 
 
-Name = accepts("a non-empty name", _text)
-Text = accepts("a text prompt", _text)
-Path = accepts("the path of the model's weights", _text)
-Workers = accepts("an integer >= 1 (stress-ng workers)", lambda v: _int(v) and v >= 1)
-Seconds = accepts("a number of seconds > 0", lambda v: _number(v) and v > 0, as_float=True)
+Name = accepts("a non-empty name", text)
+Text = accepts("a text prompt", text)
+Path = accepts("the path of the model's weights", text)
+Workers = accepts("an integer >= 1 (stress-ng workers)", lambda v: integer(v) and v >= 1)
+Seconds = accepts("a number of seconds > 0", lambda v: number(v) and v > 0, as_float=True)
 Method = accepts("a stress-ng CPU method, e.g. 'double'", lambda v: isinstance(v, str) and bool(_METHOD.match(v)))
 Size = accepts("a size like '32M' (bytes, optionally with K, M or G)", _size)
 SizeOrShare = accepts("a size like '512M' or a whole per cent of memory like '50%'",
                       lambda v: _size(v) or (isinstance(v, str) and bool(_PERCENT.match(v.strip()))))
-Duty = accepts("a number from 0 to 1 (busy share of each period)", lambda v: _number(v) and 0 <= v <= 1, as_float=True)
-MatrixSize = accepts("an integer >= 1 (matrix size)", lambda v: _int(v) and v >= 1)
-VramMb = accepts("an integer >= 0 (MB)", lambda v: _int(v) and v >= 0)
+Duty = accepts("a number from 0 to 1 (busy share of each period)", lambda v: number(v) and 0 <= v <= 1, as_float=True)
+MatrixSize = accepts("an integer >= 1 (matrix size)", lambda v: integer(v) and v >= 1)
+VramMb = accepts("an integer >= 0 (MB)", lambda v: integer(v) and v >= 0)
 Device = accepts("'cuda' or 'cpu' (or 'cuda:N' for GPU N)", lambda v: isinstance(v, str) and bool(_DEVICE.match(v)))
 Dtype = accepts(f"one of {', '.join(DTYPES)}", _one_of(DTYPES))
 Backend = accepts(f"one of {', '.join(BACKENDS)}", _one_of(BACKENDS))
-Threads = accepts("an integer >= 1 (CPU threads)", lambda v: _int(v) and v >= 1)
+Threads = accepts("an integer >= 1 (CPU threads)", lambda v: integer(v) and v >= 1)
 Model = accepts("'flow' or 'sam3' (the co-tenant to run)", _one_of(MODELS))
 
 
@@ -85,6 +85,16 @@ class _Spec(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
     kind: str
     name: Name = None
+
+    @model_validator(mode="after")
+    def _scenario_names_its_load(self, info: ValidationInfo) -> Any:
+        """Validated with ``context={"scenario": True}``, the fields of ``SCENARIO_REQUIRES`` must be set."""
+        if info.context and info.context.get("scenario"):
+            for key in SCENARIO_REQUIRES.get(self.kind, ()):
+                if key not in self.model_fields_set:
+                    raise PydanticCustomError("required_in_scenario", "missing '{key}' for {kind}; expected {expected}",
+                                              {"key": key, "kind": self.kind, "expected": fields(self.kind)[key]})
+        return self
 
 
 class _Stress(_Spec):
@@ -153,18 +163,16 @@ def problem(spec: dict[str, Any], scenario: bool = False) -> Problem | None:
     if not isinstance(kind, str) or kind not in SPECS:
         return Problem("kind", "kind", f"one of {', '.join(KINDS)}", kind)
     try:
-        SPECS[kind].model_validate(spec)
+        SPECS[kind].model_validate(spec, context={"scenario": scenario})
     except ValidationError as exc:
         order = list(spec)
-        errors = sorted(exc.errors(), key=lambda e: order.index(e["loc"][0]) if e["loc"][0] in order else len(order))
-        e = errors[0]
+        e = min(exc.errors(), key=lambda e: order.index(e["loc"][0]) if e["loc"] and e["loc"][0] in order else -1)
+        if e["type"] == "required_in_scenario":
+            return Problem("missing", e["ctx"]["key"], e["ctx"]["expected"])
         key = str(e["loc"][0])
         if e["type"] == "extra_forbidden":
             return Problem("unknown", key, ", ".join(["kind", *fields(kind)]), spec[key])
         return Problem("value", key, e["ctx"]["expected"] if e["type"] == "expected" else e["msg"], spec[key])
-    for key in SCENARIO_REQUIRES.get(kind, ()) if scenario else ():
-        if key not in spec:
-            return Problem("missing", key, fields(kind)[key])
     return None
 
 
