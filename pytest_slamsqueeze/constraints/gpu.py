@@ -58,6 +58,7 @@ from pathlib import Path
 from typing import Any, Mapping
 
 from pytest_slamsqueeze.core import capkinds
+from pytest_slamsqueeze.core.files import write_json_atomic
 
 HAMI_LOCK_DIR = Path("/tmp/vgpulock")  # hard-coded in HAMi-core's src/utils.c (unified_lock)
 HAMI_LOCK_NAME = "lock"
@@ -420,10 +421,7 @@ def _report_cap(out: dict[str, Any], env: Mapping[str, str]) -> dict[str, Any]:
     print(f"slamsqueeze: GPU memory cap by torch fallback: {json.dumps(out, sort_keys=True)}", file=sys.stderr)
     path = env.get(GPU_CAP_REPORT_ENV)
     if path:
-        p = Path(path)
-        tmp = p.with_name(p.name + ".part")
-        tmp.write_text(json.dumps(out, indent=2, sort_keys=True))
-        os.replace(tmp, p)
+        write_json_atomic(path, out)
     return out
 
 

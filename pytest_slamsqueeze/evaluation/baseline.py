@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from pytest_slamsqueeze.core.files import write_json_atomic
 from pytest_slamsqueeze.evaluation.results import Cell
 
 METRICS = (("loss", "frame_loss_pct", "%", True), ("ate", "ate_m", "m", True), ("spe", "spe_m", "m", True),
@@ -36,10 +37,7 @@ def save(cells: list[dict[str, Any]], folder: Path, name: str) -> Path:
     data = {"name": name, "saved": time.strftime("%Y-%m-%dT%H:%M:%S"),
             "cells": {c.get("uid", c["key"]): {k: c.get(k) for k in ("failed", "frame_loss_pct", "ate_m", "spe_m", "poses", "entry")}
                       for c in cells}}
-    tmp = path.with_suffix(".part")
-    tmp.write_text(json.dumps(data, indent=2, sort_keys=True))
-    tmp.replace(path)
-    return path
+    return write_json_atomic(path, data)
 
 
 def load(folder: Path, name: str) -> dict[str, dict[str, Any]]:

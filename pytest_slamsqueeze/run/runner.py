@@ -16,7 +16,6 @@ with ``event`` one of ``ready`` (the system is loaded; the clock may start),
 
 from __future__ import annotations
 
-import json
 import os
 import signal
 import sys
@@ -27,6 +26,7 @@ from typing import IO, Iterator
 
 import numpy as np
 
+from pytest_slamsqueeze.core.files import write_json_atomic
 from pytest_slamsqueeze.run.adapter import load_adapter
 from pytest_slamsqueeze.datasets import open_dataset
 from pytest_slamsqueeze.run.deadline import DeadlineIterator, Delivery
@@ -130,9 +130,7 @@ def run(spec: RunSpec) -> int:
     finally:
         events.close()
         poses.close()
-        tmp = out / "status.json.part"
-        tmp.write_text(json.dumps(status, indent=2, default=str))
-        os.replace(tmp, out / "status.json")
+        write_json_atomic(out / "status.json", status, sort_keys=False, default=str)
     return code
 
 

@@ -10,14 +10,14 @@ one table from every worker's cells.
 from __future__ import annotations
 
 import contextlib
-import fcntl
 import json
 import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any
 
+import filelock
 import pytest
 
 from pytest_slamsqueeze.core import capkinds
@@ -178,17 +178,13 @@ class SqueezeSession:
         except ValueError as exc:
             raise pytest.UsageError(f"--squeeze-cpusets: {exc}") from None
 
-    @contextlib.contextmanager
-    def _file_lock(self, path: Path) -> Iterator[None]:
+    @staticmethod
+    def _file_lock(path: Path) -> filelock.FileLock:
+        """An exclusive lock between the processes of this host (xdist workers, parallel sessions)."""
         path.parent.mkdir(parents=True, exist_ok=True)
-        with open(path, "w") as fh:
-            fcntl.flock(fh, fcntl.LOCK_EX)
-            try:
-                yield
-            finally:
-                fcntl.flock(fh, fcntl.LOCK_UN)
+        return filelock.FileLock(path)
 
-    def run_lock(self) -> contextlib.AbstractContextManager[None]:
+    def run_lock(self) -> contextlib.AbstractContextManager[Any]:
         """Runs on one host never overlap (they would measure each other) unless cores are partitioned."""
         if self.settings["cpusets"] and self.worker_id is not None:
             return contextlib.nullcontext()

@@ -14,15 +14,14 @@ poses" instead of a lost run.
 
 from __future__ import annotations
 
-import contextlib
-import fcntl
 import hashlib
 import os
 import signal
 import time
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any
 
+import filelock
 import numpy as np
 
 from pytest_slamsqueeze.run.adapter import SystemAdapter, TrackOutput
@@ -237,12 +236,9 @@ class OrbSlam3(SystemAdapter):
         return out
 
 
-@contextlib.contextmanager
-def _locked(path: Path) -> Iterator[None]:
+def _locked(path: Path) -> filelock.FileLock:
     path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, "w") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)
-        yield
+    return filelock.FileLock(path)
 
 
 def _euroc_to_tum(src: Path, dst: Path) -> None:

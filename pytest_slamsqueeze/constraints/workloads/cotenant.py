@@ -35,6 +35,7 @@ import time
 from pathlib import Path
 from typing import Any, Callable, Iterator
 
+from pytest_slamsqueeze.core.files import write_json_atomic
 from pytest_slamsqueeze.constraints.workloads.base import WorkloadContext, WorkloadError
 from pytest_slamsqueeze.constraints.workloads.process import ProcessWorkload, SpecError
 from pytest_slamsqueeze.constraints.workloads.base import MODELS
@@ -204,10 +205,7 @@ class Stats:
         self.data.update(extra)
         self.data["cpu_s"] = round(time.process_time(), 3)
         self.data["updated"] = time.time()
-        tmp = self.path.with_name(f".{self.path.name}.{os.getpid()}.tmp")
-        with open(tmp, "w", encoding="utf-8") as fh:
-            json.dump(self.data, fh, indent=1)
-        os.replace(tmp, self.path)
+        write_json_atomic(self.path, self.data, indent=1, sort_keys=False)
 
 
 def frame_paths(dataset: str, first: int, count: int | None) -> list[Path]:

@@ -53,6 +53,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Protocol
 
+from pytest_slamsqueeze.core.files import write_json_atomic
 from pytest_slamsqueeze.constraints.workloads.base import WorkloadContext, WorkloadError
 from pytest_slamsqueeze.constraints.workloads.process import ProcessWorkload, SpecError
 from pytest_slamsqueeze.constraints.workloads.base import BACKENDS, DTYPES, PERIOD_S
@@ -72,14 +73,12 @@ class BackendUnavailable(RuntimeError):
 
 
 def percentile(values: list[float], q: float) -> float | None:
-    """Linear-interpolated percentile (numpy's default), without importing numpy."""
+    """numpy's (linear) percentile, None for no values."""
     if not values:
         return None
-    s = sorted(values)
-    pos = (len(s) - 1) * q / 100.0
-    lo = math.floor(pos)
-    hi = min(lo + 1, len(s) - 1)
-    return s[lo] + (s[hi] - s[lo]) * (pos - lo)
+    import numpy as np  # here, not at import: the torch backend's start-up need not wait for it
+
+    return float(np.percentile(values, q))
 
 
 @dataclass
@@ -302,12 +301,6 @@ def make_backend(device: str, n: int, vram_mb: int, dtype: str = "float32", back
 
 
 # --------------------------------------------------------------------------- the process
-
-
-def write_json_atomic(path: Path, data: dict[str, Any]) -> None:
-    tmp = path.with_name(path.name + ".part")
-    tmp.write_text(json.dumps(data, indent=2, sort_keys=True))
-    os.replace(tmp, path)
 
 
 class Reporter:
