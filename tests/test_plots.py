@@ -202,7 +202,7 @@ def test_missing_optional_files_are_skipped(results: Path) -> None:
     assert {"runs/fakeslam-rgbd-syn-clean/r1/timeline.png", "runs/fakeslam-rgbd-syn-clean/r1/trajectory.png",
             "runs/fakeslam-rgbd-syn-clean/r2/timeline.png", "runs/fakeslam-rgbd-syn-clean/r2/trajectory.png"} <= names
     assert not any(n.startswith("runs/empty-cell") for n in names)
-    data = plots._trajectory_data(plots.RunFolder(run2, {"sensor": "rgbd"}))
+    data = plots.trajectory_data(plots.RunFolder(run2, {"sensor": "rgbd"}))
     assert data is not None and data.est_label == "estimate (aligned here)"
     # trajectory.txt is shifted by 0.5 m; aligned here it lies on the ground truth again
     assert np.allclose(data.est[:, 1:4], _circle(data.est[:, 0]), atol=5e-3)
@@ -276,10 +276,10 @@ def test_counter_rate_averages_fast_samples_and_refuses_resets() -> None:
 
 
 def test_cap_steps_follow_the_phases() -> None:
-    xs, ys = plots._caps_steps(PHASES, "cpu", T0, (-0.4, 2.5))
+    xs, ys = plots.caps_steps(PHASES, "cpu", T0, (-0.4, 2.5))
     assert xs.tolist() == pytest.approx([-0.4, 0.7, 1.3, 2.5])
     assert math.isnan(ys[0]) and ys[1] == 0.5 and math.isnan(ys[2])
-    assert plots._caps_steps(PHASES, "memory_mb", T0, (0, 1)) is None
+    assert plots.caps_steps(PHASES, "memory_mb", T0, (0, 1)) is None
 
 
 def test_read_telemetry_puts_slam_first(results: Path) -> None:
