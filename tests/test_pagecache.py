@@ -14,7 +14,7 @@ MIB = 1 << 20
 
 @pytest.fixture(autouse=True)
 def _on_disk(tmp_path: Path) -> None:
-    fstype = caps._mount_source(str(tmp_path))[1]
+    fstype = caps.mount_source(str(tmp_path))[1]
     if fstype in ("tmpfs", "ramfs"):
         pytest.skip(f"{tmp_path} is on {fstype}: its pages are the file and cannot be evicted")
 
