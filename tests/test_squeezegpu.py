@@ -24,7 +24,8 @@ import pytest
 
 from pytest_slamsqueeze.constraints.gpu import GpuCapSupport
 from pytest_slamsqueeze.constraints.workloads import WorkloadContext, WorkloadError, create
-from pytest_slamsqueeze.constraints.workloads.squeezegpu import DutyCycler, SpecError, main, percentile
+from pytest_slamsqueeze.constraints.workloads.process import SpecError
+from pytest_slamsqueeze.constraints.workloads.squeezegpu import DutyCycler, main, percentile
 
 MODULE = "pytest_slamsqueeze.constraints.workloads.squeezegpu"
 HAVE_TORCH = importlib.util.find_spec("torch") is not None

@@ -11,7 +11,7 @@ KINDS = {
     "stress-cpu": "pytest_slamsqueeze.constraints.workloads.stressng:StressNg",
     "stress-stream": "pytest_slamsqueeze.constraints.workloads.stressng:StressNg",
     "stress-vm": "pytest_slamsqueeze.constraints.workloads.stressng:StressNg",
-    "squeezegpu": "pytest_slamsqueeze.constraints.workloads.squeezegpu:SqueezeGpuWorkload",
+    "squeezegpu": "pytest_slamsqueeze.constraints.workloads.squeezegpu_workload:SqueezeGpuWorkload",
     "cotenant": "pytest_slamsqueeze.constraints.workloads.cotenant:CoTenant",
 }
 

@@ -41,7 +41,6 @@ GPU; ``--device cuda`` then exits with status 3 and says what is missing.
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 import math
 import os
@@ -51,22 +50,17 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Protocol
+from typing import Any, Callable
 
 from pytest_slamsqueeze.core.files import write_json_atomic
-from pytest_slamsqueeze.constraints.workloads.base import WorkloadContext, WorkloadError
-from pytest_slamsqueeze.constraints.workloads.process import ProcessWorkload, SpecError
 from pytest_slamsqueeze.constraints.workloads.base import BACKENDS, DTYPES, PERIOD_S
+from pytest_slamsqueeze.constraints.workloads.gpuload import BackendUnavailable, make_backend
 
 REPORT_EVERY_S = 1.0
 #: exit status when the backend cannot run here (no torch, no GPU), as the co-tenant uses
 EXIT_UNAVAILABLE = 3
 #: comparisons of floating-point times allow one microsecond, far below a multiplication
 _EPS = 1e-6
-
-
-class BackendUnavailable(RuntimeError):
-    """The requested device or library is not on this host; the message names what is missing."""
 
 
 # --------------------------------------------------------------------------- timing
@@ -199,107 +193,6 @@ class DutyCycler:
         return st
 
 
-# --------------------------------------------------------------------------- backends
-
-
-class Backend(Protocol):
-    name: str  # "torch" or "numpy"
-    device: str
-    flops_per_unit: float
-
-    def step(self) -> None:
-        """One multiplication, finished on the device before it returns."""
-
-
-def _nvml_reason() -> str:
-    try:
-        import pynvml
-
-        pynvml.nvmlInit()
-        try:
-            count = pynvml.nvmlDeviceGetCount()
-        finally:
-            pynvml.nvmlShutdown()
-        return f"NVML sees {count} GPU(s)"
-    except Exception as exc:  # NVMLError_LibraryNotFound without a driver, ImportError without the package
-        return f"no NVIDIA driver or GPU: {type(exc).__name__}: {exc}"
-
-
-class TorchBackend:
-    name = "torch"
-
-    def __init__(self, device: str, n: int, vram_mb: int, dtype: str) -> None:
-        try:
-            import torch
-        except ImportError as exc:
-            raise BackendUnavailable(f"--device {device} needs PyTorch, which is not installed "
-                                     f"({exc}); install torch, or use --device cpu (numpy)") from exc
-        self._torch = torch
-        if device.startswith("cuda"):
-            if not torch.cuda.is_available():
-                build = ("a CPU-only build" if torch.version.cuda is None
-                         else f"built for CUDA {torch.version.cuda}")
-                raise BackendUnavailable(f"--device {device}: PyTorch {torch.__version__} ({build}) sees no "
-                                         f"CUDA GPU; {_nvml_reason()}")
-            index = int(device.split(":", 1)[1]) if ":" in device else 0
-            if index >= torch.cuda.device_count():
-                raise BackendUnavailable(f"--device {device}: only {torch.cuda.device_count()} CUDA device(s)")
-        self.device = device
-        dt = getattr(torch, dtype)
-        try:
-            gen = torch.Generator(device=device).manual_seed(0)
-            self.a = torch.rand(n, n, dtype=dt, device=device, generator=gen)
-            self.b = torch.rand(n, n, dtype=dt, device=device, generator=gen)
-            self.c = torch.empty(n, n, dtype=dt, device=device)
-            # filled, so the pages are really resident, not just reserved
-            self.extra = torch.ones(vram_mb * 2**20, dtype=torch.uint8, device=device) if vram_mb else None
-        except RuntimeError as exc:  # torch.cuda.OutOfMemoryError is a RuntimeError
-            raise BackendUnavailable(f"cannot allocate the matrices and {vram_mb} MB extra on {device}: "
-                                     f"{exc}") from exc
-        self._cuda = device.startswith("cuda")
-        self.flops_per_unit = 2.0 * n**3
-        self.step()  # first call pays for cuBLAS handles and kernels selection: keep it out of the timing
-
-    def step(self) -> None:
-        self._torch.matmul(self.a, self.b, out=self.c)
-        if self._cuda:
-            self._torch.cuda.synchronize(self.device)
-
-
-class NumpyBackend:
-    name = "numpy"
-    device = "cpu"
-
-    def __init__(self, n: int, vram_mb: int, dtype: str) -> None:
-        import numpy as np
-
-        if dtype == "bfloat16":
-            raise BackendUnavailable("numpy has no bfloat16; use --dtype float32 or float16, or install torch")
-        rng = np.random.default_rng(0)
-        self._np = np
-        self.a = rng.random((n, n), dtype=np.float32).astype(dtype)
-        self.b = rng.random((n, n), dtype=np.float32).astype(dtype)
-        self.c = np.empty((n, n), dtype=dtype)
-        self.extra = np.ones(vram_mb * 2**20, dtype=np.uint8) if vram_mb else None
-        self.flops_per_unit = 2.0 * n**3
-        self.step()
-
-    def step(self) -> None:
-        self._np.matmul(self.a, self.b, out=self.c)
-
-
-def make_backend(device: str, n: int, vram_mb: int, dtype: str = "float32", backend: str = "auto") -> Backend:
-    """torch where it is installed (cuda needs it), numpy for ``cpu`` without it."""
-    if backend == "numpy":
-        if device != "cpu":
-            raise BackendUnavailable(f"--backend numpy runs on the CPU only, not --device {device}")
-        return NumpyBackend(n, vram_mb, dtype)
-    have_torch = importlib.util.find_spec("torch") is not None
-    if backend == "torch" or device != "cpu" or have_torch:
-        return TorchBackend(device, n, vram_mb, dtype)
-    return NumpyBackend(n, vram_mb, dtype)
-
-
 # --------------------------------------------------------------------------- the process
 
 
@@ -372,7 +265,7 @@ def _positive_seconds(name: str) -> Callable[[str], float]:
     return parse
 
 
-def _device(text: str) -> str:
+def parse_device(text: str) -> str:
     if text == "cpu" or text == "cuda" or (text.startswith("cuda:") and text[5:].isdigit()):
         return text
     raise argparse.ArgumentTypeError(f"--device must be cpu, cuda or cuda:N, got {text!r}")
@@ -388,7 +281,7 @@ def parser() -> argparse.ArgumentParser:
                     help="share of each period spent multiplying")
     ap.add_argument("--vram-mb", type=_int_at_least("--vram-mb", 0), default=0,
                     help="extra device memory held beyond the matrices (MB)")
-    ap.add_argument("--device", type=_device, default="cuda", help="cuda, cuda:N or cpu")
+    ap.add_argument("--device", type=parse_device, default="cuda", help="cuda, cuda:N or cpu")
     ap.add_argument("--backend", choices=BACKENDS, default="auto",
                     help="auto: torch if installed, numpy for cpu without it")
     ap.add_argument("--dtype", choices=DTYPES, default="float32")
@@ -443,84 +336,6 @@ def main(argv: list[str] | None = None) -> int:
     data = reporter.report(st, "terminated" if stop.is_set() else "finished")
     print(json.dumps(data, sort_keys=True), flush=True)
     return 0
-
-
-# --------------------------------------------------------------------------- the workload
-
-
-class SqueezeGpuWorkload(ProcessWorkload):
-    """SqueezeGPU as a workload of a run: one process, its report in the run folder.
-
-    Spec keys (``schema.SqueezeGpu``): ``kind: squeezegpu``; ``matmul_n`` (4096); ``duty_cycle`` (0.5);
-    ``vram_mb`` (0); ``device`` (cuda); ``period_s`` (0.1); ``dtype`` (float32);
-    ``backend`` (auto); ``threads``; ``timeout_s`` (3600, a safety bound: a
-    SqueezeGPU that outlives a crashed orchestrator stops by itself); ``name``.
-    """
-
-    def __init__(self, spec: dict[str, Any], name: str, ctx: WorkloadContext) -> None:
-        super().__init__(name, ctx)
-        self.spec = spec
-        where = f"workload {name!r} (squeezegpu)"
-        from pytest_slamsqueeze.constraints.workloads import schema  # not at import: the subprocess needs no pydantic
-
-        m = schema.parse({**spec, "kind": "squeezegpu"}, where, SpecError)
-        self.matmul_n: int = m.matmul_n
-        self.duty_cycle: float = m.duty_cycle
-        self.vram_mb: int = m.vram_mb
-        self.period_s: float = m.period_s
-        self.timeout_s: float = m.timeout_s
-        self.threads: int | None = m.threads
-        self.device: str = m.device
-        self.dtype: str = m.dtype
-        self.backend: str = m.backend
-        self.report_path = Path(ctx.out_dir) / f"squeezegpu-{name}.json"
-        self._check_host()
-
-    def _check_host(self) -> None:
-        """Fail before anything starts when the device cannot run here, saying what is missing."""
-        if self.device == "cpu" or self.backend == "numpy":
-            return
-        reason = _nvml_reason()  # no GPU is the more basic reason, so it is said first
-        if not reason.startswith("NVML sees") or reason.startswith("NVML sees 0 "):
-            raise WorkloadError(f"SqueezeGPU on {self.device} needs an NVIDIA GPU: {reason}")
-        if importlib.util.find_spec("torch") is None:
-            raise WorkloadError(f"SqueezeGPU on {self.device} needs PyTorch with CUDA, which is not installed")
-
-    def command(self) -> list[str]:
-        cmd = [sys.executable, "-m", "pytest_slamsqueeze.constraints.workloads.squeezegpu",
-               "--matmul-n", str(self.matmul_n), "--duty-cycle", repr(self.duty_cycle),
-               "--vram-mb", str(self.vram_mb), "--device", str(self.device), "--backend", self.backend,
-               "--dtype", self.dtype, "--period-s", repr(self.period_s), "--duration-s", repr(self.timeout_s),
-               "--report", str(self.report_path)]
-        if self.threads is not None:
-            cmd += ["--threads", str(self.threads)]
-        return cmd
-
-    def start(self, preexec: Callable[[], None] | None) -> None:
-        self.report_path.unlink(missing_ok=True)  # a stale report must not pass for this run's
-        super().start(preexec)
-
-    def report(self) -> dict[str, Any] | None:
-        try:
-            return json.loads(self.report_path.read_text())
-        except (OSError, ValueError):
-            return None
-
-    def info(self) -> dict[str, Any]:
-        out = self.exit_info()
-        out.update(kind="squeezegpu", matmul_n=self.matmul_n, duty_cycle=self.duty_cycle, vram_mb=self.vram_mb,
-                   device=self.device, report=str(self.report_path))
-        rep = self.report()
-        if rep is not None:
-            for key in ("busy_share", "period_share_mean", "period_share_p5", "period_share_p95",
-                        "multiplications", "gflops", "periods", "late_periods", "elapsed_s", "backend",
-                        "cpu_share", "error"):
-                if key in rep:
-                    out[key] = rep[key]
-            out["report_state"] = rep.get("state")
-        if out.get("state") == "exited" and out.get("exit_code") not in (0, None) and not out.get("killed"):
-            out["log_tail"] = self.log_tail()
-        return out
 
 
 if __name__ == "__main__":
