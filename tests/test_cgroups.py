@@ -138,13 +138,13 @@ def test_preexec_joins_before_exec(session: cg.Session) -> None:
 def test_kill_all_kills_children_and_grandchildren(session: cg.Session) -> None:
     g = session.group("workload-0")
     p = subprocess.Popen(["sh", "-c", "sleep 300 & sleep 300 & sleep 300 & wait"], preexec_fn=g.preexec())
-    assert cg.tree._wait_for(lambda: len(g.pids()) == 4, 5)
+    assert cg.fs.wait_for(lambda: len(g.pids()) == 4, 5)
     pids = g.pids()
     killed = g.kill_all()
     assert sorted(killed) == sorted(pids)
     assert g.pids() == []
     assert p.wait(timeout=5) == -signal.SIGKILL
-    assert cg.tree._wait_for(lambda: not any(alive(x) for x in pids), 5)
+    assert cg.fs.wait_for(lambda: not any(alive(x) for x in pids), 5)
 
 
 def test_kill_all_kills_a_frozen_group(session: cg.Session) -> None:
@@ -238,7 +238,7 @@ def test_atexit_closes_the_session_of_an_exiting_interpreter(backend: cg.Backend
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=30)
     sid, pid = out.stdout.split()
     OURS.add(sid)
-    assert cg.tree._wait_for(lambda: not alive(int(pid)), 5)
+    assert cg.fs.wait_for(lambda: not alive(int(pid)), 5)
     assert all(not os.path.exists(os.path.join(t, sid)) for t in backend.tree_dirs().values())
 
 
@@ -290,7 +290,7 @@ def test_remove_stale_after_kill_9_of_the_owner(backend: cg.Backend) -> None:
     assert sid in cg.stale_sessions(backend)
     messages = cg.remove_stale(backend)
     assert any(sid in m and pid in m for m in messages), messages
-    assert cg.tree._wait_for(lambda: not alive(int(pid)), 5)
+    assert cg.fs.wait_for(lambda: not alive(int(pid)), 5)
     assert all(not os.path.exists(os.path.join(t, sid)) for t in backend.tree_dirs().values())
 
 

@@ -18,25 +18,29 @@ import sys
 import time
 from typing import Iterator
 
+from pytest_slamsqueeze.constraints.cgroups.backends import (
+    V2Backend,
+    detect,
+)
+from pytest_slamsqueeze.constraints.cgroups.fs import (
+    CgroupError,
+    CgroupFS,
+    CgroupUnavailable,
+    kill_tree,
+    pids_below,
+    rmdir_retry,
+    walk_dirs,
+)
 from pytest_slamsqueeze.constraints.cgroups.tree import (
+    Backend,
+    DEFAULT_ROOT,
+    Group,
     NAME_RE,
     SESSION_RE,
-    DEFAULT_ROOT,
     TREE,
     UNIFIED,
     V1_CONTROLLERS,
     V2_CONTROLLERS,
-    Backend,
-    CgroupError,
-    CgroupFS,
-    CgroupUnavailable,
-    Group,
-    V2Backend,
-    pids_below,
-    rmdir_retry,
-    walk_dirs,
-    detect,
-    kill_tree,
 )
 
 # --------------------------------------------------------------------------- processes
