@@ -2,6 +2,9 @@
 
 A rendered synthetic sequence is an ASL folder, so it is read by the EuRoC
 reader; it keeps its own kind so results say which data they came from.
+``parse_dataset_arg`` is the one parser of ``KIND:PATH`` (the options use it).
+
+Imports core only.
 """
 
 from __future__ import annotations

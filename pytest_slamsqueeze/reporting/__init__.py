@@ -1,4 +1,6 @@
-"""Tables and plots from a results folder (the paper's formats).
+"""Tables and plots from a results folder (the paper's formats): ``tables`` and ``report``; the plots in
+``plotkit`` (reading a run folder back, shared helpers), ``timeline_plot``, ``trajectory_plot`` and
+``experiment_plot``, all written by ``plots.write_all``.
 
 Imports core, datasets, evaluation and run (for the adapter's alignment rule); never the pytest surface.
 """

@@ -1,4 +1,9 @@
-"""Competing workloads: stress-ng (CPU, memory bandwidth, allocation), SqueezeGPU, real co-tenants."""
+"""Competing workloads: stress-ng (CPU, memory bandwidth, allocation), SqueezeGPU, real co-tenants.
+
+``schema`` is the one definition of each kind's fields and values, used by the
+scenario check and by the workload classes; ``base`` is the contract, and
+``process`` what the subprocess workloads share.
+"""
 
 from __future__ import annotations
 
