@@ -133,8 +133,9 @@ class DatasetError : public std::runtime_error {
 // as FrameRef.index in Python). paths: cam0/cam1 (ASL) or rgb/depth (TUM).
 struct FrameRef {
   std::int64_t index = 0;
-  double stamp = 0.0;  // seconds
+  double stamp = 0.0;  // seconds (ns / 1e9, as the Python readers compute it)
   std::map<std::string, std::string> paths;
+  std::int64_t stamp_ns = 0;  // the recorded stamp in ns (TUM: seconds * 1e9, rounded)
 };
 
 // t [s], then gyro [rad/s] and accelerometer [m/s^2], as datasets' imu() columns.
@@ -142,6 +143,7 @@ struct ImuSample {
   double t;
   std::array<double, 3> gyro;
   std::array<double, 3> acc;
+  std::int64_t t_ns;  // the recorded stamp in ns
 };
 
 struct Sequence {
@@ -312,11 +314,13 @@ inline Sequence open_asl(const std::string& kind, const fs::path& path) {
     if (pairs.empty()) throw DatasetError(seq.mav0.string() + ": no frame has images in both cam0 and cam1");
     for (std::size_t i = 0; i < pairs.size(); ++i)
       seq.frames.push_back({static_cast<std::int64_t>(i), ns_to_s(pairs[i].first.stamp_ns),
-                            {{"cam0", pairs[i].first.path.string()}, {"cam1", pairs[i].second.path.string()}}});
+                            {{"cam0", pairs[i].first.path.string()}, {"cam1", pairs[i].second.path.string()}},
+                            pairs[i].first.stamp_ns});
   } else {
     if (cam0.empty()) throw DatasetError((seq.mav0 / "cam0").string() + ": no image listed in data.csv exists");
     for (std::size_t i = 0; i < cam0.size(); ++i)
-      seq.frames.push_back({static_cast<std::int64_t>(i), ns_to_s(cam0[i].stamp_ns), {{"cam0", cam0[i].path.string()}}});
+      seq.frames.push_back(
+          {static_cast<std::int64_t>(i), ns_to_s(cam0[i].stamp_ns), {{"cam0", cam0[i].path.string()}}, cam0[i].stamp_ns});
   }
   seq.has_imu = fs::is_regular_file(seq.mav0 / "imu0" / "sensor.yaml") &&
                 fs::is_regular_file(seq.mav0 / "imu0" / "data.csv");
@@ -384,7 +388,8 @@ inline Sequence open_tum(const fs::path& path) {
   for (std::size_t k = 0; k < pairs.size(); ++k) {
     const auto [i, j] = pairs[k];
     seq.frames.push_back({static_cast<std::int64_t>(k), rgb[i].first,
-                          {{"rgb", (path / rgb[i].second).string()}, {"depth", (path / depth[j].second).string()}}});
+                          {{"rgb", (path / rgb[i].second).string()}, {"depth", (path / depth[j].second).string()}},
+                          static_cast<std::int64_t>(std::llround(rgb[i].first * 1e9))});
   }
   return seq;
 }
@@ -411,6 +416,7 @@ inline void Sequence::load_imu() {
     }
     last = stamp;
     s.t = detail::ns_to_s(stamp);
+    s.t_ns = stamp;
     imu.push_back(s);
   }
 }

@@ -16,6 +16,8 @@ COMMANDS = {
     "report": ("pytest_slamsqueeze.reporting.report:report_main", "re-render tables and plots from a results folder"),
     "cleanup": ("pytest_slamsqueeze.constraints.cgroups:cleanup_main", "remove stale cgroups and workloads of dead sessions"),
     "run": ("pytest_slamsqueeze.run.runner:main", "run one run spec (the runner process)"),
+    "systems": ("pytest_slamsqueeze.run.adapter:systems_main", "list the SLAM systems and what each is missing"),
+    "build": ("pytest_slamsqueeze.run.build:build_main", "build a C++ system and its runner into the cache"),
 }
 
 

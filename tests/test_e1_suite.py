@@ -19,7 +19,8 @@ def test_e1_on_tum_writes_properties_and_prints_the_table(pytester, shared_data,
     xml = tmp_path / "e1.xml"
     result = pytester.runpytest_subprocess(
         str(REPO / "suites" / "e1_cpu.py"), "--squeeze-dataset", f"tum:{tum}", "--squeeze-repeats", "1",
-        "--squeeze-frames", "90", f"--junitxml={xml}", f"--squeeze-results={tmp_path / 'results'}",
+        "--squeeze-frames", "90", "--squeeze-systems", "orbslam3", f"--junitxml={xml}",
+        f"--squeeze-results={tmp_path / 'results'}",
         "-p", "no:cacheprovider", timeout=900,
     )
     result.assert_outcomes(passed=6)

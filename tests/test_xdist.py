@@ -21,7 +21,8 @@ def e1(pytester, shared_data, tmp_path, *extra):
     tum = shared_data / "tum" / "rgbd_dataset_freiburg1_rpy"
     result = pytester.runpytest_subprocess(
         str(REPO / "suites" / "e1_cpu.py"), f"--squeeze-dataset=tum:{tum}", "--squeeze-repeats=1",
-        f"--squeeze-frames={FRAMES}", f"--junitxml={xml}", f"--squeeze-results={tmp_path / 'results'}",
+        f"--squeeze-frames={FRAMES}", "--squeeze-systems=orbslam3", f"--junitxml={xml}",
+        f"--squeeze-results={tmp_path / 'results'}",
         "-p", "no:cacheprovider", *extra, timeout=900,
     )
     props = {c.get("name"): {p.get("name"): p.get("value") for p in c.iter("property")}

@@ -28,6 +28,7 @@ from pytest_slamsqueeze.datasets.base import Calibration, FrameRef, Sequence
 
 BUILTIN = {
     "orbslam3": "pytest_slamsqueeze.systems.orbslam3.adapter:OrbSlam3",
+    "okvis2": "pytest_slamsqueeze.systems.okvis2.adapter:Okvis2",
 }
 ENTRY_POINT_GROUP = "slamsqueeze.systems"
 
@@ -115,6 +116,16 @@ class NativeAdapter(SystemAdapter):
 
     track = finish = start  # type: ignore[assignment]
 
+    @classmethod
+    def apt_packages(cls) -> tuple[str, ...]:
+        """Debian packages that building it needs (``slamsqueeze build NAME --apt-packages``)."""
+        return ()
+
+    @classmethod
+    def build(cls, cache_dir: Path, tarball: str | None = None, jobs: int | None = None) -> Path:
+        """Build the system and its runner into ``cache_dir`` (``slamsqueeze build NAME``); returns the runner."""
+        raise NotImplementedError(f"{cls.__name__} has no build step")
+
 
 def missing_for(cls: type[SystemAdapter], cache_dir: Path | None = None) -> str | None:
     """``cls.missing``, passing the cache folder to adapters whose ``missing`` takes one."""
@@ -158,3 +169,33 @@ def load_adapter(ref: str) -> type[SystemAdapter]:
     if not (isinstance(cls, type) and issubclass(cls, SystemAdapter)):
         raise TypeError(f"{target} is not a SystemAdapter subclass")
     return cls
+
+
+def systems_main(argv: list[str]) -> int:
+    """``slamsqueeze systems [--cache DIR]``: every registered system, its sensors, runner, runtimes,
+    and for those that cannot run here exactly what is missing."""
+    import argparse
+
+    ap = argparse.ArgumentParser(prog="slamsqueeze systems", description=systems_main.__doc__)
+    ap.add_argument("--cache", type=Path, default=None, help="squeeze cache (as --squeeze-cache)")
+    args = ap.parse_args(argv)
+    from pytest_slamsqueeze.run.build import REPO, default_cache
+
+    cache = (args.cache or default_cache()).expanduser()
+    for name, ref in sorted(known_systems().items()):
+        try:
+            cls = load_adapter(ref)
+        except Exception as exc:  # a broken plug-in is listed with its error, not fatal to the listing
+            print(f"{name}\n  adapter: {ref}\n  cannot be loaded: {type(exc).__name__}: {exc}\n")
+            continue
+        runner = cls.runner(cache)
+        runtimes = ["local"] + (["podman"] if (REPO / "containers" / name).is_dir() else [])
+        missing = missing_for(cls, cache)
+        print(name)
+        print(f"  adapter: {ref}")
+        print(f"  sensors: {', '.join(cls.sensors)}" + (f" (paper rows: {', '.join(paper_sensors(cls))})"))
+        print(f"  runner: {' '.join(runner) if runner else 'python -m pytest_slamsqueeze.run.runner'}"
+              f" ({'C++' if issubclass(cls, NativeAdapter) else 'Python'})")
+        print(f"  runtimes: {', '.join(runtimes)}")
+        print(f"  status: {'ready' if not missing else 'cannot run here: ' + missing}\n")
+    return 0

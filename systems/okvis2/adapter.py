@@ -1,0 +1,86 @@
+"""OKVIS2 (stereo-inertial), a C++ system: built from its pinned sources, run by its own C++ runner.
+
+The pytest-process half lives here: whether it is built (``missing``), its
+YAML configuration from the dataset's calibration (``prepare``), and the
+runner's argv. Everything inside the caps is ``runner/okvis2_runner.cpp`` on
+``native/slamsqueeze_runner.hpp``: OKVIS2's ThreadedSlam fed one delivered
+frame at a time, with failure classified from OKVIS2's own tracking quality
+(Lost to the end, or never initialised). ``slamsqueeze build okvis2`` builds
+the library (once; against Debian's ceres 2.1, ``-DUSE_SYSTEM_CERES=ON``, since the
+vendored ceres is most of a 30-minute build) and the runner (a minute,
+again whenever its sources change) into the squeeze cache.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from pathlib import Path
+from typing import Any
+
+from pytest_slamsqueeze.datasets.base import FrameRef, Sequence
+from pytest_slamsqueeze.run import build
+from pytest_slamsqueeze.run.adapter import NativeAdapter
+
+from . import settings as settings_mod
+
+HERE = Path(__file__).resolve().parent
+FLAGS = ("-DCMAKE_BUILD_TYPE=Release", "-DBUILD_ROS2=OFF", "-DHAVE_LIBREALSENSE=OFF", "-DUSE_NN=OFF",
+         "-DBUILD_TESTS=OFF", "-DDO_TIMING=OFF", "-DUSE_CUDA=OFF", "-DUSE_SYSTEM_CERES=ON")
+APT = ("cmake", "g++", "make", "libgoogle-glog-dev", "libgflags-dev", "libopenblas-dev", "liblapack-dev",
+       "libeigen3-dev", "libsuitesparse-dev", "libboost-dev", "libboost-filesystem-dev", "libopencv-dev",
+       "libceres-dev", "nlohmann-json3-dev")
+LIBRARY = build.CmakeProject(
+    name="okvis2",
+    tarball="okvis2-464180a-with-submodules.tar.gz",
+    sha256="08c2ecc3006d73c93402b246513ec490b7348877fdfeef6be5d8c8fd5c23ea28",
+    source="okvis2",
+    flags=FLAGS,
+    apt=APT,
+    # okvis_frontend's post-build step copies the CNN weights even with USE_NN=OFF, which never reads them
+    placeholders=("resources/fast-scnn.pt",),
+    minutes="15 minutes on 2 cores",
+)
+RUNNER = build.RunnerProject(name="okvis2_runner", source=HERE / "runner", library=LIBRARY)
+
+
+class Okvis2(NativeAdapter):
+    name = "okvis2"
+    sensors = ("stereo-inertial",)
+    paper_sensors = ("stereo-inertial",)
+
+    @classmethod
+    def missing(cls, cache_dir: Path | None = None) -> str | None:
+        return RUNNER.missing(cache_dir)
+
+    @classmethod
+    def runner(cls, cache_dir: Path) -> list[str]:
+        return [str(RUNNER.binary(cache_dir))]
+
+    @classmethod
+    def apt_packages(cls) -> tuple[str, ...]:
+        return APT
+
+    @classmethod
+    def build(cls, cache_dir: Path, tarball: str | None = None, jobs: int | None = None) -> Path:
+        build.build_library(LIBRARY, cache_dir, tarball=tarball, jobs=jobs)
+        return build.build_runner(RUNNER, cache_dir, jobs=jobs)
+
+    # -- pytest process ----------------------------------------------------
+    def prepare(self, sequence: Sequence, frames: list[FrameRef], sensor: str, cache_dir: Path) -> dict[str, Any]:
+        calib = sequence.calibration()
+        text = settings_mod.settings_text(calib, sequence.kind)
+        digest = hashlib.sha256(text.encode()).hexdigest()[:12]
+        path = cache_dir / "okvis2" / "settings" / f"{sequence.kind}-{sensor}-{digest}.yaml"
+        if not path.is_file():
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_suffix(f".part{os.getpid()}")
+            tmp.write_text(text)
+            os.replace(tmp, path)
+        assert calib.imu is not None  # settings_text refused a calibration without one
+        return {
+            "settings": str(path),
+            # the BRISK vocabulary for loop closure ships with the sources
+            "dbow_dir": str(LIBRARY.source_dir(cache_dir) / "resources"),
+            "T_BS_imu": calib.imu.T_BS,
+        }

@@ -1,0 +1,26 @@
+# The OKVIS2 runner: okvis2_runner.cpp on native/slamsqueeze_runner.hpp, linked
+# against the OKVIS2 that `slamsqueeze build okvis2` installed
+# (CMAKE_PREFIX_PATH=<cache>/build/okvis2-<key>/install; the build passes it).
+cmake_minimum_required(VERSION 3.16)
+project(okvis2_runner CXX)
+set(CMAKE_CXX_STANDARD 17)
+set(CMAKE_CXX_STANDARD_REQUIRED ON)
+if(NOT CMAKE_BUILD_TYPE)
+  set(CMAKE_BUILD_TYPE Release)
+endif()
+if(NOT SLAMSQUEEZE_NATIVE_DIR)
+  get_filename_component(SLAMSQUEEZE_NATIVE_DIR "${CMAKE_CURRENT_SOURCE_DIR}/../../../native" ABSOLUTE)
+endif()
+
+find_package(okvis REQUIRED)
+find_package(OpenCV REQUIRED COMPONENTS core imgcodecs)
+find_package(nlohmann_json 3 REQUIRED)
+
+add_executable(okvis2_runner okvis2_runner.cpp)
+target_include_directories(okvis2_runner PRIVATE ${SLAMSQUEEZE_NATIVE_DIR})
+# -ffp-contract=off: the deadline iterator's arrival arithmetic stays bit-identical to Python's
+target_compile_options(okvis2_runner PRIVATE -ffp-contract=off -Wall -Wno-deprecated-declarations)
+target_link_libraries(okvis2_runner PRIVATE ${OKVIS_LIBRARIES} ${OpenCV_LIBS} nlohmann_json::nlohmann_json)
+# the installed OKVIS2 libraries are found at run time without LD_LIBRARY_PATH
+set_target_properties(okvis2_runner PROPERTIES BUILD_RPATH "${SLAMSQUEEZE_LIBRARY_PREFIX}/lib"
+                      INSTALL_RPATH "${SLAMSQUEEZE_LIBRARY_PREFIX}/lib")

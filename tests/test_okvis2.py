@@ -1,0 +1,104 @@
+"""OKVIS2: its configuration from a calibration, what it says when not built, and (when built) a real run.
+
+The build itself (a quarter of an hour) is never started by a test: the run
+test skips with the command that builds it.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pytest_slamsqueeze.core.spec import DatasetSpec, DeadlineSpec, RunSpec, SystemSpec
+from pytest_slamsqueeze.datasets import open_dataset
+from pytest_slamsqueeze.datasets.base import read_opencv_yaml
+from pytest_slamsqueeze.run.adapter import load_adapter, missing_for
+from pytest_slamsqueeze.run.orchestrator import Orchestrator, RunContext
+from pytest_slamsqueeze.systems.okvis2 import settings
+from pytest_slamsqueeze.systems.okvis2.adapter import LIBRARY, RUNNER, Okvis2
+
+# OKVIS2's config/euroc.yaml, cam0's T_SC and intrinsics (what the writer must reproduce for EuRoC)
+EUROC_T_SC0 = [0.0148655429818, -0.999880929698, 0.00414029679422, -0.0216401454975,
+               0.999557249008, 0.0149672133247, 0.025715529948, -0.064676986768,
+               -0.0257744366974, 0.00375618835797, 0.999660727178, 0.00981073058949, 0.0, 0.0, 0.0, 1.0]
+
+
+@pytest.fixture(scope="module")
+def synth(tmp_path_factory):
+    from pytest_slamsqueeze.datasets.synthetic import render
+
+    return open_dataset("synthetic", render(tmp_path_factory.mktemp("s") / "seq", frames=4, width=64, height=48))
+
+
+def _parse(text: str, tmp_path: Path) -> dict:
+    path = tmp_path / "okvis2.yaml"
+    path.write_text(text)
+    return read_opencv_yaml(path)
+
+
+def test_settings_for_the_synthetic_calibration_are_the_checked_demo_config(synth, tmp_path):
+    calib = synth.calibration()
+    cfg = _parse(settings.settings_text(calib, "synthetic"), tmp_path)
+    assert len(cfg["cameras"]) == 2
+    for cam, name in zip(cfg["cameras"], ("cam0", "cam1")):
+        model = calib.cameras[name]
+        np.testing.assert_allclose(np.reshape(cam["T_SC"], (4, 4)), model.T_BS)  # the IMU is the body here
+        assert cam["image_dimension"] == [64, 48] and cam["distortion_coefficients"] == [0.0] * 4
+        assert cam["focal_length"] == [model.fx, model.fy] and cam["principal_point"] == [model.cx, model.cy]
+    assert cfg["imu_parameters"]["g"] == 9.81 and cfg["imu_parameters"]["a0"] == [0.0, 0.0, 0.0]
+    assert cfg["output_parameters"]["display_matches"] is False
+    assert cfg["estimator_parameters"]["do_loop_closures"] is True
+
+
+def test_the_camera_extrinsics_are_relative_to_the_imu(synth, tmp_path):
+    calib = synth.calibration()
+    shifted = np.eye(4)
+    shifted[:3, 3] = [0.1, -0.2, 0.3]
+    calib.imu.T_BS = shifted.tolist()
+    cfg = _parse(settings.settings_text(calib, "synthetic"), tmp_path)
+    t_sc = np.reshape(cfg["cameras"][0]["T_SC"], (4, 4))
+    np.testing.assert_allclose(shifted @ t_sc, calib.cameras["cam0"].T_BS, atol=1e-12)
+
+
+def test_settings_for_euroc_match_okvis2s_own_euroc_config(shared_data, tmp_path):
+    root = shared_data / "euroc" / "V1_01_easy"
+    if not root.is_dir():
+        pytest.skip(f"{root} not found")
+    cfg = _parse(settings.settings_text(open_dataset("euroc", root).calibration(), "euroc"), tmp_path)
+    cam0 = cfg["cameras"][0]
+    np.testing.assert_allclose(cam0["T_SC"], EUROC_T_SC0, atol=1e-9)
+    np.testing.assert_allclose(cam0["focal_length"], [458.654880721, 457.296696463], atol=1e-3)  # EuRoC rounds
+    assert cfg["imu_parameters"]["g"] == 9.81007 and cfg["imu_parameters"]["a0"] == [-0.05, 0.09, 0.01]
+
+
+def test_okvis2_is_registered_and_says_how_to_build_it(tmp_path):
+    assert load_adapter("okvis2") is Okvis2 and Okvis2.sensors == ("stereo-inertial",)
+    reason = missing_for(Okvis2, tmp_path)
+    assert reason and str(tmp_path / "build" / f"okvis2-{LIBRARY.key}") in reason
+    assert "slamsqueeze build okvis2" in reason or LIBRARY.env_var in reason
+    assert Okvis2.runner(tmp_path) == [str(tmp_path / "build" / f"okvis2-{LIBRARY.key}" / f"runner-{RUNNER.key}"
+                                           / "okvis2_runner")]
+
+
+def test_okvis2_tracks_the_start_of_the_synthetic_sequence(tmp_path):
+    """A real run, when OKVIS2 is built: 60 frames without a deadline, every one posed after start-up."""
+    from pytest_slamsqueeze.run.build import default_cache
+    from pytest_slamsqueeze.datasets.synthetic import ensure_rendered
+
+    cache = default_cache()
+    reason = Okvis2.missing(cache)
+    if reason:
+        pytest.skip(reason)
+    root = ensure_rendered(cache / "synthetic" / "embedded-seed0-500", frames=500, seed=0)
+    seq = open_dataset("synthetic", root)
+    frames = seq.select(0, 60)
+    options = Okvis2().prepare(seq, frames, "stereo-inertial", tmp_path / "cache")
+    spec = RunSpec(run_id="okvis2", system=SystemSpec("okvis2", "stereo-inertial", options=options,
+                                                      runner=Okvis2.runner(cache)),
+                   dataset=DatasetSpec("synthetic", str(root), count=60), deadline=DeadlineSpec(enabled=False),
+                   out_dir=str(tmp_path / "run"), timeout_s=300.0)
+    result = Orchestrator(None).execute(spec, RunContext(seq, frames))
+    assert result.outcome == "succeeded", result.failure
+    assert result.poses >= 55 and result.ate_m is not None and result.ate_m < 0.02, (result.poses, result.ate_m)
