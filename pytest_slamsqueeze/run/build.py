@@ -51,6 +51,10 @@ class BuildError(RuntimeError):
     pass
 
 
+class SourcesMissing(BuildError):
+    """The pinned source tarball is not on this machine."""
+
+
 def default_cache() -> Path:
     """``SLAMSQUEEZE_CACHE``, else ``$XDG_CACHE_HOME/slamsqueeze``, else ``~/.cache/slamsqueeze``."""
     if os.environ.get("SLAMSQUEEZE_CACHE"):
@@ -221,7 +225,7 @@ def build_library(project: CmakeProject, cache_dir: Path | None = None, tarball:
         if not src.is_dir():
             found = project.find_tarball(tarball)
             if found is None:
-                raise BuildError(project.where_to_get())
+                raise SourcesMissing(project.where_to_get())
             digest = sha256_file(found)
             if digest != project.sha256:
                 raise BuildError(f"{found}: SHA-256 {digest} is not the pinned {project.sha256}")
@@ -292,34 +296,50 @@ def build_main(argv: list[str]) -> int:
 
     native = sorted(n for n, ref in known_systems().items() if _is_native(ref))
     ap = argparse.ArgumentParser(prog="slamsqueeze build", description=build_main.__doc__)
-    ap.add_argument("name", help=f"the system ({', '.join(native) or 'none registered'})")
+    ap.add_argument("name", help=f"the system ({', '.join(native) or 'none registered'}), or 'all' for every C++ one")
     ap.add_argument("--cache", type=Path, default=None, help="squeeze cache (default: $SLAMSQUEEZE_CACHE or "
                     "~/.cache/slamsqueeze; the same as --squeeze-cache)")
     ap.add_argument("--tarball", default=None, help="the source tarball, if not in ../shared/vendor")
     ap.add_argument("--jobs", "-j", type=int, default=None, help="parallel compile jobs (default: every core)")
+    ap.add_argument("--skip-missing-sources", action="store_true",
+                    help="a system whose source tarball is not here is skipped (its cells skip saying so), not an error")
     ap.add_argument("--apt-packages", action="store_true",
                     help="print the Debian packages the build needs, one line, and exit")
     args = ap.parse_args(argv)
-    try:
-        cls = load_adapter(args.name)
-    except (ValueError, ImportError, AttributeError, TypeError) as exc:
-        print(f"slamsqueeze build: {exc}", file=sys.stderr)
+    names = native if args.name == "all" else [args.name]
+    if args.name == "all" and args.tarball:
+        print("slamsqueeze build: --tarball names one system's sources; give the system's name", file=sys.stderr)
         return 2
-    if not issubclass(cls, NativeAdapter):
-        print(f"slamsqueeze build: {args.name} is not a C++ system (nothing to build); "
-              f"C++ systems: {', '.join(native) or 'none'}", file=sys.stderr)
-        return 2
+    classes = []
+    for name in names:
+        try:
+            cls = load_adapter(name)
+        except (ValueError, ImportError, AttributeError, TypeError) as exc:
+            print(f"slamsqueeze build: {exc}", file=sys.stderr)
+            return 2
+        if not issubclass(cls, NativeAdapter):
+            print(f"slamsqueeze build: {name} is not a C++ system (nothing to build); "
+                  f"C++ systems: {', '.join(native) or 'none'}", file=sys.stderr)
+            return 2
+        classes.append((name, cls))
     if args.apt_packages:
-        print(" ".join(cls.apt_packages()))
+        print(" ".join(dict.fromkeys(p for _, cls in classes for p in (*RUNNER_APT, *cls.apt_packages()))))
         return 0
     cache = (args.cache or default_cache()).expanduser()
-    started = time.monotonic()
-    try:
-        binary = cls.build(cache, tarball=args.tarball, jobs=args.jobs)
-    except BuildError as exc:
-        print(f"slamsqueeze build {args.name}: {exc}", file=sys.stderr)
-        return 1
-    print(f"slamsqueeze build {args.name}: ready in {time.monotonic() - started:.0f} s: {binary}")
+    for name, cls in classes:
+        started = time.monotonic()
+        try:
+            binary = cls.build(cache, tarball=args.tarball, jobs=args.jobs)
+        except SourcesMissing as exc:
+            print(f"slamsqueeze build {name}: {'skipped: ' if args.skip_missing_sources else ''}{exc}",
+                  file=sys.stderr)
+            if args.skip_missing_sources:
+                continue
+            return 1
+        except BuildError as exc:
+            print(f"slamsqueeze build {name}: {exc}", file=sys.stderr)
+            return 1
+        print(f"slamsqueeze build {name}: ready in {time.monotonic() - started:.0f} s: {binary}")
     return 0
 
 
