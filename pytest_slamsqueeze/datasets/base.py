@@ -80,6 +80,15 @@ class Sequence:
     frames: list[FrameRef]
     warnings: list[str]
 
+    def _open(self, path: str | Path) -> None:
+        """The folder the sequence is read from; a missing one is a DatasetError."""
+        self.root = Path(path)
+        if not self.root.is_dir():
+            raise DatasetError(f"dataset folder not found: {self.root}")
+        self.name = self.root.name
+        self.warnings = []
+        self._gt: Trajectory | None = None
+
     def calibration(self) -> Calibration:
         raise NotImplementedError
 

@@ -72,12 +72,7 @@ class KittiSequence(StereoSequence):
     kind = "kitti"
 
     def __init__(self, path: str | Path) -> None:
-        self.root = Path(path)
-        if not self.root.is_dir():
-            raise DatasetError(f"dataset folder not found: {self.root}")
-        self.name = self.root.name
-        self.warnings: list[str] = []
-        self._gt: Trajectory | None = None
+        self._open(path)
         pair = next((p for p in PAIRS if (self.root / p[0]).is_dir()), None)
         if pair is None:
             raise DatasetError(f"{self.root}: no image_0/ or image_2/ folder (not a KITTI odometry sequence)")

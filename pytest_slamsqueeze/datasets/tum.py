@@ -116,12 +116,7 @@ class TumSequence(Sequence):
     kind = "tum"
 
     def __init__(self, path: str | Path, max_difference: float = MAX_DIFFERENCE_S) -> None:
-        self.root = Path(path)
-        if not self.root.is_dir():
-            raise DatasetError(f"dataset folder not found: {self.root}")
-        self.name = self.root.name
-        self.warnings: list[str] = []
-        self._gt: Trajectory | None = None
+        self._open(path)
         rgb = read_file_list(require(self.root / "rgb.txt"))
         depth = read_file_list(require(self.root / "depth.txt"))
         pairs = associate(np.array([r[0] for r in rgb]), np.array([d[0] for d in depth]), max_difference)

@@ -37,7 +37,7 @@ from typing import Any, Callable, Iterator
 
 from pytest_slamsqueeze.core.files import write_json_atomic
 from pytest_slamsqueeze.constraints.workloads.base import WorkloadContext, WorkloadError
-from pytest_slamsqueeze.constraints.workloads.process import ProcessWorkload, SpecError
+from pytest_slamsqueeze.constraints.workloads.process import ProcessWorkload
 from pytest_slamsqueeze.constraints.workloads.base import MODELS
 SAM3_REPO = "facebook/sam3"  # the Hugging Face repository the sam3 package loads from
 SAM3_CKPT = "sam3.pt"
@@ -293,11 +293,8 @@ class CoTenant(ProcessWorkload):
 
     def __init__(self, spec: dict[str, Any], name: str, ctx: WorkloadContext) -> None:
         super().__init__(name, ctx)
-        self.spec = spec
-        where = f"workload {name!r} (cotenant)"
-        from pytest_slamsqueeze.constraints.workloads import schema  # not at import: the subprocess needs no pydantic
-
-        m = schema.parse({**spec, "kind": "cotenant"}, where, SpecError)
+        m = self.checked(spec, "cotenant")
+        where = self.where
         self.model: str = m.model
         self.prompt: str = m.prompt
         self.checkpoint: str | None = m.checkpoint

@@ -51,6 +51,17 @@ class ProcessWorkload:
     def command(self) -> list[str]:
         raise NotImplementedError
 
+    def checked(self, spec: dict[str, Any], kind: str) -> Any:
+        """``spec`` as the workload schema's model of ``kind`` (defaults filled in); SpecError names the field.
+
+        Sets ``spec`` and ``where`` (how messages name this workload).
+        """
+        from pytest_slamsqueeze.constraints.workloads import schema  # not at import: subprocesses need no pydantic
+
+        self.spec = spec
+        self.where = f"workload {self.name!r} ({kind})"
+        return schema.parse({**spec, "kind": kind}, self.where, SpecError)
+
     def start(self, preexec: Callable[[], None] | None) -> None:
         if self._proc is not None:
             raise WorkloadError(f"workload {self.name} was already started")

@@ -9,7 +9,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 from pytest_slamsqueeze.constraints.workloads.base import WorkloadContext, WorkloadError
-from pytest_slamsqueeze.constraints.workloads.process import ProcessWorkload, SpecError
+from pytest_slamsqueeze.constraints.workloads.process import ProcessWorkload
 from pytest_slamsqueeze.constraints.workloads.gpuload import nvml_reason
 
 
@@ -24,11 +24,7 @@ class SqueezeGpuWorkload(ProcessWorkload):
 
     def __init__(self, spec: dict[str, Any], name: str, ctx: WorkloadContext) -> None:
         super().__init__(name, ctx)
-        self.spec = spec
-        where = f"workload {name!r} (squeezegpu)"
-        from pytest_slamsqueeze.constraints.workloads import schema  # not at import: the subprocess needs no pydantic
-
-        m = schema.parse({**spec, "kind": "squeezegpu"}, where, SpecError)
+        m = self.checked(spec, "squeezegpu")
         self.matmul_n: int = m.matmul_n
         self.duty_cycle: float = m.duty_cycle
         self.vram_mb: int = m.vram_mb

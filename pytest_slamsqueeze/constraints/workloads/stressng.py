@@ -20,7 +20,6 @@ import subprocess
 from typing import Any
 
 
-from pytest_slamsqueeze.constraints.workloads import schema
 from pytest_slamsqueeze.constraints.workloads.base import WorkloadContext, WorkloadError
 from pytest_slamsqueeze.constraints.workloads.process import ProcessWorkload, SpecError
 
@@ -74,12 +73,11 @@ class StressNg(ProcessWorkload):
 
     def __init__(self, spec: dict[str, Any], name: str, ctx: WorkloadContext) -> None:
         super().__init__(name, ctx)
-        self.spec = spec
         kind = spec.get("kind")
-        where = f"workload {name!r} ({kind})"
         if kind not in self.KINDS:
             raise SpecError(f"workload {name!r}: 'kind' must be one of {', '.join(self.KINDS)}, found {kind!r}")
-        m = schema.parse(spec, where, SpecError)
+        m = self.checked(spec, kind)
+        where = self.where
         self.kind: str = kind
         self.workers: int = m.workers
         self.timeout_s = max(1, math.ceil(m.timeout_s))  # stress-ng takes whole seconds
