@@ -653,3 +653,61 @@ def test_cli_euroc_ground_truth(tmp_path, capsys):
     out = json.loads(capsys.readouterr().out)
     est_read = read_tum(est_file)  # as written (9 decimals), which is what evo would read too
     assert out["ate_m"] == pytest.approx(evo_ate(gt, est_read, "se3", 0.01), abs=TOL)
+
+
+# --------------------------------------------------------------------------- RPE == evo_rpe, coverage
+
+
+def evo_rpe(gt: Trajectory, est: Trajectory, align: str, max_diff: float) -> float:
+    """What ``evo_rpe tum GT EST [-a|-as]`` computes (translation part, delta 1 frame), through evo's API."""
+    ref, e = evo_sync.associate_trajectories(to_evo(gt), to_evo(est), max_diff=max_diff)
+    if align != "none":
+        e.align(ref, correct_scale=(align == "sim3"))
+    m = evo_metrics.RPE(evo_metrics.PoseRelation.translation_part, delta=1, delta_unit=evo_metrics.Unit.frames)
+    m.process_data((ref, e))
+    return m.get_statistic(evo_metrics.StatisticsType.rmse)
+
+
+def _rotating(rng: np.random.Generator, n: int) -> Trajectory:
+    from scipy.spatial.transform import Rotation
+
+    walk = random_walk(rng, n)
+    rv = np.cumsum(rng.normal(scale=0.05, size=(n, 3)), axis=0)
+    q = Rotation.from_rotvec(rv).as_quat()[:, [3, 0, 1, 2]]
+    return Trajectory(walk.stamps, walk.xyz, q)
+
+
+@pytest.mark.parametrize("align", ["se3", "sim3"])
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_rpe_matches_evo(seed, align):
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(seed)
+    gt = _rotating(rng, 400)
+    idx = np.sort(rng.choice(len(gt), 250, replace=False))
+    r = Rotation.from_rotvec(rng.normal(size=3))
+    scale = 0.5 if align == "sim3" else 1.0
+    noisy = gt.xyz[idx] + rng.normal(scale=0.01, size=(len(idx), 3))
+    turn = Rotation.from_rotvec(rng.normal(scale=0.02, size=(len(idx), 3)))
+    q = (r * Rotation.from_quat(gt.quat_wxyz[idx][:, [1, 2, 3, 0]]) * turn).as_quat()[:, [3, 0, 1, 2]]
+    est = Trajectory(gt.stamps[idx] + rng.uniform(-0.004, 0.004, len(idx)), scale * r.apply(noisy) + 2.0, q)
+    ev = evaluate(gt, est, align=align, max_diff=0.01)
+    assert ev.rpe_m is not None and ev.rpe_m > 0
+    assert ev.rpe_m == pytest.approx(evo_rpe(gt, est, align, 0.01), abs=TOL)
+
+
+def test_rpe_of_the_orbslam3_estimate_matches_evo(tum_gt):
+    est = read_tum(ORB_EST)
+    assert evaluate(tum_gt, est, max_diff=0.02).rpe_m == pytest.approx(evo_rpe(tum_gt, est, "se3", 0.02), abs=TOL)
+
+
+def test_coverage_says_a_run_that_tracked_only_the_start_covers_little():
+    rng = np.random.default_rng(5)
+    gt = random_walk(rng, 300)
+    whole = (float(gt.stamps[0]), float(gt.stamps[-1]))
+    start = Trajectory(gt.stamps[:60], gt.xyz[:60], gt.quat_wxyz[:60])
+    ev_start = evaluate(gt, start, interval=whole)
+    assert ev_start.ate_m == pytest.approx(0.0, abs=1e-9)  # a perfect ATE over what it has...
+    assert 15 < ev_start.coverage_pct < 30  # ...about a fifth of the sequence
+    assert evaluate(gt, gt, interval=whole).coverage_pct == 100.0
+    assert evaluate(gt, Trajectory.empty(), interval=whole).coverage_pct == 0.0

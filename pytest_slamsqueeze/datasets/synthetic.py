@@ -32,6 +32,8 @@ from pathlib import Path
 
 import numpy as np
 
+from pytest_slamsqueeze.core.progress import report as report_progress
+
 VERSION = 1
 GRAVITY = 9.81
 T0_NS = 1_600_000_000_000_000_000  # an epoch-like start: stamps look like a real recording's
@@ -546,6 +548,7 @@ def _write_sequence(tmp: Path, params: Params, progress: bool, jobs: int | None)
     with ThreadPoolExecutor(jobs) as pool:
         for i, (lo, hi) in enumerate(pool.map(one, range(params.frames))):
             depth_lo, depth_hi = min(depth_lo, lo), max(depth_hi, hi)
+            report_progress("rendering the synthetic sequence (frames)", i + 1, params.frames)
             if progress and (i + 1) % 50 == 0:
                 print(f"  rendered {i + 1}/{params.frames} frames", file=sys.stderr)
     render_s = time.perf_counter() - started

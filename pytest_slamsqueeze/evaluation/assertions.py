@@ -13,7 +13,10 @@ from typing import Any
 from pytest_slamsqueeze.core import capkinds
 from pytest_slamsqueeze.evaluation.results import Cell, RunResult
 
-THRESHOLDS = ("max_frame_loss_pct", "min_poses", "max_ate_m", "max_spe_m")
+THRESHOLDS = ("max_frame_loss_pct", "min_poses", "max_ate_m", "max_spe_m", "max_rpe_m", "min_coverage_pct")
+#: an ATE or RPE threshold also asks this much ground-truth time coverage unless min_coverage_pct says otherwise:
+#: a run that tracked only the start has a good ATE over the little it has
+DEFAULT_COVERAGE_PCT = 80.0
 
 
 class SlamAssertionError(AssertionError):
@@ -27,7 +30,8 @@ def _fmt(v: float | None, unit: str, digits: int = 3) -> str:
 
 
 def check(result: Cell | RunResult, *, max_frame_loss_pct: float | None = None, min_poses: float | None = None,
-          max_ate_m: float | None = None, max_spe_m: float | None = None, must_succeed: bool = True) -> list[str]:
+          max_ate_m: float | None = None, max_spe_m: float | None = None, max_rpe_m: float | None = None,
+          min_coverage_pct: float | None = None, must_succeed: bool = True) -> list[str]:
     """Lines for every metric, each ending in ``ok`` or ``FAIL``; ``FAIL`` lines mean the check failed."""
     failed = result.failed if isinstance(result, Cell) else not result.succeeded
     loss, poses = result.frame_loss_pct, result.poses
@@ -50,6 +54,15 @@ def check(result: Cell | RunResult, *, max_frame_loss_pct: float | None = None, 
         row("ATE", _fmt(ate, " m"), f"<= {max_ate_m:g} m", ate is not None and ate <= max_ate_m)
     if max_spe_m is not None:
         row("SPE", _fmt(spe, " m"), f"<= {max_spe_m:g} m", spe is not None and spe <= max_spe_m)
+    if max_rpe_m is not None:
+        rpe = result.rpe_m
+        row("RPE", _fmt(rpe, " m"), f"<= {max_rpe_m:g} m", rpe is not None and rpe <= max_rpe_m)
+    if min_coverage_pct is None and (max_ate_m is not None or max_rpe_m is not None) and not failed:
+        min_coverage_pct = DEFAULT_COVERAGE_PCT
+    if min_coverage_pct is not None and min_coverage_pct > 0:
+        cov = result.coverage_pct
+        row("GT coverage", _fmt(cov, " %", 1), f">= {min_coverage_pct:g} %",
+            cov is None or cov >= min_coverage_pct)
     return rows
 
 
@@ -61,11 +74,13 @@ def describe(result: Cell | RunResult) -> tuple[str, dict[str, Any], str]:
 
 
 def assert_run(result: Cell | RunResult, *, max_frame_loss_pct: float | None = None, min_poses: float | None = None,
-               max_ate_m: float | None = None, max_spe_m: float | None = None, must_succeed: bool = True) -> None:
+               max_ate_m: float | None = None, max_spe_m: float | None = None, max_rpe_m: float | None = None,
+               min_coverage_pct: float | None = None, must_succeed: bool = True) -> None:
     """Fail with a readable message when any threshold is not met."""
     __tracebackhide__ = True  # the message says it all; pytest shows the test's line, not this module
     rows = check(result, max_frame_loss_pct=max_frame_loss_pct, min_poses=min_poses, max_ate_m=max_ate_m,
-                 max_spe_m=max_spe_m, must_succeed=must_succeed)
+                 max_spe_m=max_spe_m, max_rpe_m=max_rpe_m, min_coverage_pct=min_coverage_pct,
+                 must_succeed=must_succeed)
     bad = [r for r in rows if "FAIL" in r]
     if not bad:
         return

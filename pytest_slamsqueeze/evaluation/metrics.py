@@ -238,6 +238,59 @@ def spe(
     return _rms(np.linalg.norm(p_gt - stale, axis=1)), len(stamps)
 
 
+def rpe(gt: Trajectory, est: Trajectory, max_diff: float = EVO_MAX_DIFF, delta: int = 1,
+        scale: float = 1.0) -> tuple[float | None, int]:
+    """RPE (m): evo's ``evo_rpe`` with its defaults (translation part, delta 1 frame, consecutive pairs).
+
+    The poses are associated as ``evo_ape``/``evo_rpe`` do; over the matched
+    pairs, in order, every ``delta``-th pose pair (i, i+delta) gives
+    ``E = (Q_i^-1 Q_j)^-1 (P_i^-1 P_j)`` and the error is the norm of E's
+    translation, RMS over the pairs. An SE(3) alignment cannot change it;
+    ``scale`` is Sim(3)'s (monocular). None with fewer than two matched poses.
+    """
+    i_gt, i_est = associate(gt, est, max_diff)
+    if len(i_gt) < delta + 1:
+        return None, 0
+    ids = np.arange(0, len(i_gt), delta)
+    a, b = ids[:-1], ids[1:]
+
+    def rel_translation(t: Trajectory, idx: np.ndarray, s: float) -> tuple[np.ndarray, np.ndarray]:
+        from pytest_slamsqueeze.core.trajectory import quat_wxyz_to_rotation
+
+        rot = quat_wxyz_to_rotation(t.quat_wxyz[idx])
+        xyz = s * t.xyz[idx]
+        r_rel = np.einsum("nji,njk->nik", rot[a], rot[b])  # R_i^T R_j
+        t_rel = np.einsum("nji,nj->ni", rot[a], xyz[b] - xyz[a])  # R_i^T (p_j - p_i)
+        return r_rel, t_rel
+
+    rq, tq = rel_translation(gt, i_gt, 1.0)
+    _, tp = rel_translation(est, i_est, scale)
+    err = np.einsum("nji,nj->ni", rq, tp - tq)  # translation of Q_rel^-1 P_rel
+    return _rms(np.linalg.norm(err, axis=1)), len(a)
+
+
+def coverage_pct(gt: Trajectory, est: Trajectory, interval: tuple[float, float] | None,
+                 within_s: float = 0.5) -> float | None:
+    """Share (%) of the ground-truth samples in ``interval`` that have an estimated pose within ``within_s``.
+
+    A run that tracked only the start of the sequence has a good ATE over the
+    few poses it has; its coverage says how much of the sequence that ATE is about.
+    """
+    if interval is None or len(gt) == 0:
+        return None
+    stamps = np.sort(gt.stamps[(gt.stamps >= interval[0]) & (gt.stamps <= interval[1])])
+    if len(stamps) == 0:
+        return None
+    if len(est) == 0:
+        return 0.0
+    e = np.sort(est.stamps)
+    k = np.clip(np.searchsorted(e, stamps), 1, len(e) - 1) if len(e) > 1 else np.zeros(len(stamps), dtype=int)
+    near = np.abs(e[k] - stamps)
+    if len(e) > 1:
+        near = np.minimum(near, np.abs(e[k - 1] - stamps))
+    return 100.0 * float(np.mean(near <= within_s))
+
+
 def frame_loss_pct(dropped: int, selected: int) -> float:
     """Dropped frames as a percentage of the selected frames (0 when none were selected)."""
     return 100.0 * dropped / selected if selected > 0 else 0.0
@@ -254,6 +307,8 @@ class Evaluation:
     alignment: str
     reason: str | None = None
     spe_samples: int = 0
+    rpe_m: float | None = None
+    coverage_pct: float | None = None
     scale: float | None = None
     max_diff: float = EVO_MAX_DIFF
     interval: tuple[float, float] | None = None
@@ -268,6 +323,8 @@ class Evaluation:
         return {
             "ate_m": num(self.ate_m),
             "spe_m": num(self.spe_m),
+            "rpe_m": num(self.rpe_m),
+            "coverage_pct": num(self.coverage_pct),
             "poses": int(self.poses),
             "matched": int(self.matched),
             "alignment": self.alignment,
@@ -320,9 +377,14 @@ def evaluate(
         spe_m, samples = spe(gt, est, alignment, interval)
         if samples == 0:
             reasons.append(f"no ground-truth sample in interval [{interval[0]:.6f}, {interval[1]:.6f}]")
+    rpe_m = None
+    if ate_m is not None:
+        rpe_m, _ = rpe(gt, est, max_diff, scale=alignment.scale if align == "sim3" and alignment else 1.0)
     return Evaluation(
         ate_m=ate_m,
         spe_m=spe_m,
+        rpe_m=rpe_m,
+        coverage_pct=coverage_pct(gt, est, interval),
         poses=len(est),
         matched=matched,
         alignment=align,
@@ -384,6 +446,9 @@ def summary(ev: Evaluation) -> str:
         f"ATE ({ev.alignment}): {_fmt(ev.ate_m)}  [{ev.matched} of {ev.poses} poses matched, |dt| <= {ev.max_diff:g} s]",
         f"SPE: {_fmt(ev.spe_m)}  [{ev.spe_samples} ground-truth samples"
         + (f" in {ev.interval[0]:.6f} .. {ev.interval[1]:.6f}]" if ev.interval else "]"),
+        f"RPE (evo_rpe, 1 frame): {_fmt(ev.rpe_m)}",
+        f"coverage: {ev.coverage_pct:.1f} % of the ground-truth samples within 0.5 s of a pose"
+        if ev.coverage_pct is not None else "coverage: undefined",
         f"poses K: {ev.poses}",
     ]
     if ev.scale is not None:

@@ -68,6 +68,65 @@ def read_events(path: Path) -> FrameEvents:
     return ev
 
 
+def handoff_jitter_ms(ev: FrameEvents) -> tuple[float | None, float | None]:
+    """p50 and p99 of hand-off time minus scheduled arrival (ms) over the delivered frames that had an
+    arrival (none without a deadline): how late the iterator handed frames over."""
+    import numpy as np
+
+    lag = [d["t"] - d["arrival"] for d in ev.delivered.values() if d["arrival"] is not None and d["t"] is not None]
+    if not lag:
+        return None, None
+    p50, p99 = np.percentile(np.array(lag) * 1000.0, [50, 99])
+    return float(p50), float(p99)
+
+
+def spread_stats(values: list[float | None]) -> dict[str, float | None]:
+    """n, mean, sd (n-1), min, max, median and MAD (median absolute deviation) of the defined values."""
+    v = sorted(x for x in values if x is not None and math.isfinite(x))
+    if not v:
+        return {"n": 0, "mean": None, "sd": None, "min": None, "max": None, "median": None, "mad": None}
+    n = len(v)
+    mean = sum(v) / n
+    sd = math.sqrt(sum((x - mean) ** 2 for x in v) / (n - 1)) if n > 1 else 0.0
+    med = _median(v)
+    return {"n": n, "mean": mean, "sd": sd, "min": v[0], "max": v[-1], "median": med,
+            "mad": _median([abs(x - med) for x in v])}
+
+
+def _median(v: list[float]) -> float:
+    v = sorted(v)
+    n = len(v)
+    return v[n // 2] if n % 2 else (v[n // 2 - 1] + v[n // 2]) / 2
+
+
+SPREADS = ("none", "pm", "range")
+
+
+def _with_spread(values: list[float | None], digits: int, spread: str) -> str:
+    st = spread_stats(values)
+    if st["mean"] is None:
+        return "?"
+    if spread == "range" and st["n"] > 1:
+        return f"{st['min']:.{digits}f}\u2013{st['max']:.{digits}f}"
+    text = f"{st['mean']:.{digits}f}"
+    if spread == "pm" and st["n"] > 1:
+        text += f"\u00b1{st['sd']:.{digits}f}"
+    return text
+
+
+def format_entry(runs: list[dict[str, Any]], note: str | None = None, spread: str = "none") -> str:
+    """The paper's table entry from the runs' dicts: ``loss/ATE/SPE [K]`` or ``loss / x`` (frame loss over
+    every run, the rest over succeeded runs); with ``spread="pm"`` each number is the mean ± the standard
+    deviation over the repeats, with ``"range"`` min–max."""
+    ok = [r for r in runs if r.get("outcome") == "succeeded"]
+    note_text = f" ({note})" if note not in (None, "") else ""
+    loss = _with_spread([r.get("frame_loss_pct") for r in runs], 0, spread)
+    if not ok:
+        return f"{loss} / \u00d7{note_text}"
+    parts = [loss] + [_with_spread([r.get(f) for r in ok], 3, spread) for f in ("ate_m", "spe_m")]
+    return f"{'/'.join(parts)} [{_with_spread([r.get('poses') for r in ok], 0, spread)}]{note_text}"
+
+
 def write_droplog(ev: FrameEvents, stamps: list[float], path: Path) -> None:
     """Per selected frame: status, arrival, hand-off and next request, in seconds from the clock start."""
     t0 = ev.clock_start or 0.0
@@ -109,6 +168,10 @@ class RunResult:
     matched: int = 0
     ate_m: float | None = None
     spe_m: float | None = None
+    rpe_m: float | None = None
+    coverage_pct: float | None = None  # ground-truth samples of the selection with a pose within 0.5 s
+    handoff_p50_ms: float | None = None  # hand-off minus scheduled arrival, over delivered frames
+    handoff_p99_ms: float | None = None
     metric_note: str | None = None
     caps: dict[str, float] = field(default_factory=dict)
     cap_binding: dict[str, bool] = field(default_factory=dict)
@@ -152,6 +215,11 @@ def _clean(obj: Any) -> Any:
     if isinstance(obj, (list, tuple)):
         return [_clean(v) for v in obj]
     return obj
+
+
+SPREAD_METRICS = ("frame_loss_pct", "ate_m", "spe_m", "rpe_m", "poses", "coverage_pct", "handoff_p50_ms",
+                  "handoff_p99_ms")
+EVERY_RUN = ("frame_loss_pct", "handoff_p50_ms", "handoff_p99_ms")
 
 
 def _mean(values: list[float]) -> float | None:
@@ -208,6 +276,30 @@ class Cell:
         return self._ok_mean("poses")
 
     @property
+    def rpe_m(self) -> float | None:
+        return self._ok_mean("rpe_m")
+
+    @property
+    def coverage_pct(self) -> float | None:
+        return self._ok_mean("coverage_pct")
+
+    @property
+    def handoff_p50_ms(self) -> float | None:
+        return _mean([r.handoff_p50_ms for r in self.runs])
+
+    @property
+    def handoff_p99_ms(self) -> float | None:
+        return _mean([r.handoff_p99_ms for r in self.runs])
+
+    def values(self, attr: str) -> list[float | None]:
+        """Each run's value (frame loss and hand-off: every run; the accuracy metrics: succeeded runs)."""
+        runs = self.runs if attr in EVERY_RUN else self.succeeded_runs
+        return [getattr(r, attr) for r in runs]
+
+    def stats(self, attr: str) -> dict[str, float | None]:
+        return spread_stats(self.values(attr))
+
+    @property
     def cpu_mean_cores(self) -> float | None:
         return _mean([r.cpu_mean_cores for r in self.runs])
 
@@ -238,20 +330,16 @@ class Cell:
         values = [v for v in values if v is not None]
         return max(values) if values else None
 
-    def entry(self) -> str:
-        """The paper's table entry: ``loss/ATE/SPE [K]`` or ``loss / x``."""
-        loss = f"{self.frame_loss_pct:.0f}" if self.frame_loss_pct is not None else "?"
-        note = f" ({self.labels['note']})" if self.labels.get("note") not in (None, "") else ""
-        if self.failed:
-            return f"{loss} / \u00d7{note}"
-        ate = f"{self.ate_m:.3f}" if self.ate_m is not None else "?"
-        spe = f"{self.spe_m:.3f}" if self.spe_m is not None else "?"
-        return f"{loss}/{ate}/{spe} [{self.poses:.0f}]{note}"
+    def entry(self, spread: str = "none") -> str:
+        """The paper's table entry: ``loss/ATE/SPE [K]`` or ``loss / x`` (see ``format_entry``)."""
+        return format_entry([r.to_dict() for r in self.runs], self.labels.get("note"), spread)
 
     def to_dict(self) -> dict[str, Any]:
         return _clean({
             "key": self.key, "uid": self.uid, "system": self.system, "dataset": self.dataset, "column": self.column,
             "labels": self.labels, "failed": self.failed, "frame_loss_pct": self.frame_loss_pct,
             "ate_m": self.ate_m, "spe_m": self.spe_m, "poses": self.poses, "cpu_mean_cores": self.cpu_mean_cores,
+            "rpe_m": self.rpe_m, "coverage_pct": self.coverage_pct, "handoff_p50_ms": self.handoff_p50_ms,
+            "handoff_p99_ms": self.handoff_p99_ms, "spread": {a: self.stats(a) for a in SPREAD_METRICS},
             "entry": self.entry(), "failures": self.failures, "runs": [r.run_id for r in self.runs],
         })

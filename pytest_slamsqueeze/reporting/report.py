@@ -14,6 +14,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from pytest_slamsqueeze.evaluation.results import SPREADS
 from pytest_slamsqueeze.reporting import plots
 from pytest_slamsqueeze.reporting.tables import (
     CROSS,
@@ -57,7 +58,7 @@ def phase_table(cells: list[dict[str, Any]]) -> str | None:
     return "Per phase (range over runs):\n" + "\n".join("  " + r for r in rows)
 
 
-def write_all(results_dir: Path) -> list[Path]:
+def write_all(results_dir: Path, spread: str = "none") -> list[Path]:
     """results.json, and per experiment table Markdown, CSV and LaTeX; returns the files written."""
     results_dir = Path(results_dir)
     cells = load_cells(results_dir)
@@ -74,7 +75,7 @@ def write_all(results_dir: Path) -> list[Path]:
         stem = f"{table.experiment}-{table.dataset}".replace(":", "_").replace("/", "_").replace(" ", "_")
         for suffix, render in ((".md", render_markdown), (".csv", render_csv), (".tex", render_latex)):
             path = out / f"{stem}{suffix}"
-            path.write_text(render(table))
+            path.write_text(render(table, spread))
             written.append(path)
     written += plots.write_all(results_dir, cells)
     return written
@@ -83,6 +84,8 @@ def write_all(results_dir: Path) -> list[Path]:
 def report_main(argv: list[str]) -> int:
     ap = argparse.ArgumentParser(prog="slamsqueeze report", description="Re-render tables and plots from a results folder.")
     ap.add_argument("results_dir", type=Path)
+    ap.add_argument("--spread", choices=SPREADS, default="none",
+                    help="show the spread over repeats: pm = mean±sd, range = min–max (default: none)")
     args = ap.parse_args(argv)
     if not (args.results_dir / "cells").is_dir():
         print(f"slamsqueeze report: {args.results_dir} has no cells/ folder (not a session results folder)",
@@ -90,10 +93,10 @@ def report_main(argv: list[str]) -> int:
         return 2
     cells = load_cells(args.results_dir)
     for table in tables(cells):
-        print(render_text(table) + "\n")
+        print(render_text(table, args.spread) + "\n")
     phases = phase_table(cells)
     if phases:
         print(phases + "\n")
-    for path in write_all(args.results_dir):
+    for path in write_all(args.results_dir, args.spread):
         print(f"wrote {path}")
     return 0

@@ -14,7 +14,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from pytest_slamsqueeze.evaluation.results import format_entry
+
 CROSS = "\u00d7"
+SPREAD_TEXT = {"none": "", "pm": "; a\u00b1b = mean \u00b1 standard deviation over the repeats",
+               "range": "; a\u2013b = lowest\u2013highest over the repeats"}
+CSV_SPREAD = ("frame_loss_pct", "ate_m", "spe_m", "rpe_m", "poses")
 
 
 @dataclass
@@ -40,9 +45,11 @@ def load_cells(results_dir: Path) -> list[dict[str, Any]]:
     return cells
 
 
-def row_label(cell: dict[str, Any]) -> str:
+def row_label(cell: dict[str, Any], with_host: bool = False) -> str:
     sensor = cell.get("labels", {}).get("sensor")
-    return f"{cell['system']} {sensor}" if sensor else cell["system"]
+    label = f"{cell['system']} {sensor}" if sensor else cell["system"]
+    host = cell.get("labels", {}).get("host")
+    return f"{label} @{host}" if with_host and host else label
 
 
 def column_label(cell: dict[str, Any]) -> str:
@@ -53,6 +60,10 @@ def column_label(cell: dict[str, Any]) -> str:
 def tables(cells: list[dict[str, Any]]) -> list[Table]:
     by_key: dict[tuple[str, str], Table] = {}
     order: dict[tuple[str, str], dict[str, int]] = {}
+    hosts: dict[tuple[str, str], set[str]] = {}
+    for cell in cells:  # a table of cells from several hosts labels each row with its host
+        key = (cell.get("labels", {}).get("experiment") or "results", cell["dataset"])
+        hosts.setdefault(key, set()).add(str(cell.get("labels", {}).get("host") or ""))
     for cell in cells:
         exp = cell.get("labels", {}).get("experiment") or "results"
         key = (exp, cell["dataset"])
@@ -60,7 +71,7 @@ def tables(cells: list[dict[str, Any]]) -> list[Table]:
         col = column_label(cell)
         order.setdefault(key, {})
         order[key][col] = min(order[key].get(col, 10**6), int(cell.get("labels", {}).get("column_index", 0)))
-        table.rows.setdefault(row_label(cell), {})[col] = cell
+        table.rows.setdefault(row_label(cell, len(hosts[key]) > 1), {})[col] = cell
         if col.endswith("*"):
             note = "* cap above this host's cores: not binding"
             if note not in table.notes:
@@ -70,17 +81,21 @@ def tables(cells: list[dict[str, Any]]) -> list[Table]:
     return sorted(by_key.values(), key=lambda t: (t.experiment, t.dataset))
 
 
-def entry(cell: dict[str, Any] | None) -> str:
+def entry(cell: dict[str, Any] | None, spread: str = "none") -> str:
+    """The cell's entry; with a spread, recomputed from its runs (``pm``: mean±sd, ``range``: min–max)."""
     if cell is None:
         return ""
+    runs = cell.get("run_results")
+    if spread != "none" and runs:
+        return format_entry(runs, (cell.get("labels") or {}).get("note"), spread)
     return str(cell.get("entry", ""))
 
 
-def render_text(table: Table) -> str:
+def render_text(table: Table, spread: str = "none") -> str:
     header = ["system"] + table.columns
-    body = [[row] + [entry(cells.get(c)) for c in table.columns] for row, cells in sorted(table.rows.items())]
+    body = [[row] + [entry(cells.get(c), spread) for c in table.columns] for row, cells in sorted(table.rows.items())]
     widths = [max(len(r[i]) for r in [header] + body) for i in range(len(header))]
-    lines = [f"{table.title}: frame loss (%) / ATE (m) / SPE (m) [K poses]; {CROSS} = failed cell"]
+    lines = [f"{table.title}: frame loss (%) / ATE (m) / SPE (m) [K poses]; {CROSS} = failed cell{SPREAD_TEXT[spread]}"]
     lines.append("  ".join(h.ljust(w) for h, w in zip(header, widths)))
     lines.append("  ".join("-" * w for w in widths))
     lines += ["  ".join(v.ljust(w) for v, w in zip(r, widths)) for r in body]
@@ -88,21 +103,24 @@ def render_text(table: Table) -> str:
     return "\n".join(lines)
 
 
-def render_markdown(table: Table) -> str:
-    lines = [f"### {table.title}", "", "Entry: frame loss (%) / ATE (m) / SPE (m) [K]; " + CROSS + " marks a failed cell.", ""]
+def render_markdown(table: Table, spread: str = "none") -> str:
+    lines = [f"### {table.title}", "", "Entry: frame loss (%) / ATE (m) / SPE (m) [K]; " + CROSS + " marks a failed cell"
+             + SPREAD_TEXT[spread] + ".", ""]
     lines.append("| System | " + " | ".join(table.columns) + " |")
     lines.append("|---" * (len(table.columns) + 1) + "|")
     for row, cells in sorted(table.rows.items()):
-        lines.append(f"| {row} | " + " | ".join(entry(cells.get(c)) for c in table.columns) + " |")
+        lines.append(f"| {row} | " + " | ".join(entry(cells.get(c), spread) for c in table.columns) + " |")
     lines += [""] + table.notes
     return "\n".join(lines) + "\n"
 
 
-def render_csv(table: Table) -> str:
+def render_csv(table: Table, spread: str = "none") -> str:
+    """One row per cell: the means, then per metric sd/min/max/median/MAD and every run's value (``;``)."""
     buf = io.StringIO()
     w = csv.writer(buf)
+    extra = [f"{m}_{s}" for m in CSV_SPREAD for s in ("sd", "min", "max", "median", "mad", "runs")]
     w.writerow(["system", "column", "frame_loss_pct", "ate_m", "spe_m", "poses", "failed", "cpu_mean_cores",
-                "runs", "entry"])
+                "runs", "entry", "rpe_m", "coverage_pct", "handoff_p50_ms", "handoff_p99_ms"] + extra)
     for row, cells in sorted(table.rows.items()):
         for col in table.columns:
             c = cells.get(col)
@@ -110,22 +128,37 @@ def render_csv(table: Table) -> str:
                 continue
             w.writerow([row, col, _num(c.get("frame_loss_pct")), _num(c.get("ate_m")), _num(c.get("spe_m")),
                         _num(c.get("poses")), int(bool(c.get("failed"))), _num(c.get("cpu_mean_cores")),
-                        len(c.get("runs", [])), entry(c)])
+                        len(c.get("runs", [])), entry(c, spread), _num(c.get("rpe_m")), _num(c.get("coverage_pct")),
+                        _num(c.get("handoff_p50_ms")), _num(c.get("handoff_p99_ms"))] + _spread_columns(c))
     return buf.getvalue()
+
+
+def _spread_columns(cell: dict[str, Any]) -> list[str]:
+    from pytest_slamsqueeze.evaluation.results import EVERY_RUN, spread_stats
+
+    runs = cell.get("run_results") or []
+    out = []
+    for m in CSV_SPREAD:
+        chosen = runs if m in EVERY_RUN else [r for r in runs if r.get("outcome") == "succeeded"]
+        values = [r.get(m) for r in chosen]
+        st = spread_stats(values)
+        out += [_num(st[k]) for k in ("sd", "min", "max", "median", "mad")]
+        out.append(";".join(_num(v) for v in values))
+    return out
 
 
 def _num(v: Any) -> str:
     return "" if v is None else f"{v:.6g}"
 
 
-def _latex_entry(cell: dict[str, Any] | None) -> str:
+def _latex_entry(cell: dict[str, Any] | None, spread: str = "none") -> str:
     if cell is None:
         return ""
-    text = entry(cell)
-    return text.replace(f"/ {CROSS}", r"/ \fail")
+    text = entry(cell, spread)
+    return text.replace(f"/ {CROSS}", r"/ \fail").replace("\u00b1", r"$\pm$").replace("\u2013", "--")
 
 
-def render_latex(table: Table) -> str:
+def render_latex(table: Table, spread: str = "none") -> str:
     """A table* in the paper's form: its ``L``/``E`` column types and ``\\fail`` colour the entries."""
     cols = "L" + "E" * len(table.columns)
     lines = [
@@ -140,7 +173,7 @@ def render_latex(table: Table) -> str:
     for row, cells in sorted(table.rows.items()):
         name = row.split()[0]
         lines.append(f"{_tex(name if len(row.split()) == 1 else row)} & "
-                     + " & ".join(_latex_entry(cells.get(c)) for c in table.columns) + r" \\")
+                     + " & ".join(_latex_entry(cells.get(c), spread) for c in table.columns) + r" \\")
     lines += [r"\bottomrule", r"\end{tabular}", r"\end{table*}"]
     return "\n".join(lines) + "\n"
 

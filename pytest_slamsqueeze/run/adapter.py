@@ -50,6 +50,8 @@ class SystemAdapter:
     paper_sensors: ClassVar[tuple[str, ...]] = ()
     #: the system computes on a GPU (GPU caps and GPU workloads concern it)
     uses_gpu: ClassVar[bool] = False
+    #: distributions whose versions identify the system in a baseline's fingerprint (e.g. its wheel)
+    versions_of: ClassVar[tuple[str, ...]] = ()
     #: PyTorch-based: without HAMi-core its GPU memory can be capped through PyTorch's allocator
     torch_based: ClassVar[bool] = False
 

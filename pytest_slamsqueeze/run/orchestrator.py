@@ -24,7 +24,7 @@ from pytest_slamsqueeze.constraints.caps import CapNotApplied, CapSet, CapUnavai
 from pytest_slamsqueeze.constraints.cgroups import CgroupError, Group
 from pytest_slamsqueeze.constraints.cgroups import Session as CgroupSession
 from pytest_slamsqueeze.datasets.base import FrameRef, Sequence
-from pytest_slamsqueeze.evaluation.results import RunResult, read_events, write_droplog
+from pytest_slamsqueeze.evaluation.results import RunResult, handoff_jitter_ms, read_events, write_droplog
 from pytest_slamsqueeze.run.runtime import LocalRuntime, Runtime
 from pytest_slamsqueeze.core.spec import Phase, RunSpec
 from pytest_slamsqueeze.run.telemetry import GpuProbe, ProcessTree, Sampler
@@ -53,6 +53,8 @@ class Progress:
         self.ready: float | None = None
         self.clock_start: float | None = None
         self.last_delivered = -1
+        self.delivered = 0
+        self.dropped = 0
 
     def update(self) -> None:
         try:
@@ -72,7 +74,10 @@ class Progress:
             event = parts[0]
             if event == "ready":
                 self.ready = float(parts[4])
+            elif event == "drop":
+                self.dropped += 1
             elif event == "deliver":
+                self.delivered += 1
                 self.last_delivered = max(self.last_delivered, int(parts[1]))
                 if parts[3] and self.clock_start is None:
                     self.clock_start = float(parts[3])
@@ -175,7 +180,13 @@ class Workloads:
 
 
 class Orchestrator:
-    """Runs specs; ``cpus`` confines every group of every run to those cores (xdist partitions)."""
+    """Runs specs; ``cpus`` confines every group of every run to those cores (xdist partitions).
+
+    ``on_progress(spec, progress, elapsed_s)``, when set, is called from the poll loop with the
+    runner's progress so far (it must return quickly; the surface draws it in the terminal).
+    """
+
+    on_progress: Callable[[RunSpec, Progress, float], None] | None = None
 
     def __init__(self, cgroups: CgroupSession | None, runtime: Runtime | None = None,
                  poll_s: float = 0.005, cgroup_reason: str | None = None, cpus: list[int] | None = None) -> None:
@@ -242,6 +253,8 @@ class Orchestrator:
                     timed_out = True
                     break
                 progress.update()
+                if self.on_progress is not None:
+                    self.on_progress(spec, progress, now - started)
                 if progress.ready is not None and phase_started is None:
                     phase_started = progress.ready
                     transitions[0]["t"] = progress.ready
@@ -325,6 +338,7 @@ class Orchestrator:
         write_droplog(ev, stamps, out / "droplog.csv")
         result.delivered = len(ev.delivered)
         result.dropped = len(ev.dropped)
+        result.handoff_p50_ms, result.handoff_p99_ms = handoff_jitter_ms(ev)
         result.frame_loss_pct = metrics.frame_loss_pct(result.selected - result.delivered, result.selected)
         status = _read_json(out / "status.json")
         result.system_info = status.get("info") or {}
@@ -340,6 +354,7 @@ class Orchestrator:
         if len(gt):
             ev_metrics = metrics.evaluate(gt, est, align=ctx.align, max_diff=ctx.max_diff, interval=(t0, t1))
             result.ate_m, result.spe_m, result.matched = ev_metrics.ate_m, ev_metrics.spe_m, ev_metrics.matched
+            result.rpe_m, result.coverage_pct = ev_metrics.rpe_m, ev_metrics.coverage_pct
             result.metric_note = ev_metrics.reason
             # beside the run, for plots and for checking the numbers with other tools
             write_tum(out / "groundtruth.txt", gt.between(t0 - 1.0, t1 + 1.0))

@@ -71,6 +71,24 @@ def _prop(value: Any) -> str:
     return str(value)
 
 
+RUN_METRICS = ("outcome", "frame_loss_pct", "ate_m", "spe_m", "rpe_m", "poses", "coverage_pct", "handoff_p50_ms",
+               "handoff_p99_ms", "wall_s")
+
+
+def spread_properties(cell: Cell) -> dict[str, Any]:
+    """Every run's values (``slam.run2.ate_m``) and per metric sd, median and MAD over the repeats."""
+    props: dict[str, Any] = {}
+    for k, run in enumerate(cell.runs, 1):
+        for m in RUN_METRICS:
+            props[f"slam.run{k}.{m}"] = getattr(run, m)
+    if len(cell.runs) > 1:
+        for m in ("frame_loss_pct", "ate_m", "spe_m", "rpe_m", "poses"):
+            st = cell.stats(m)
+            for key in ("sd", "median", "mad", "min", "max"):
+                props[f"slam.{m}_{key}"] = st[key]
+    return props
+
+
 def properties(cell: Cell) -> dict[str, str]:
     caps = cell.labels.get("caps", {})
     first = cell.runs[0] if cell.runs else None
@@ -81,12 +99,17 @@ def properties(cell: Cell) -> dict[str, str]:
         "slam.poses": cell.poses,
         "slam.ate_m": cell.ate_m,
         "slam.spe_m": cell.spe_m,
+        "slam.rpe_m": cell.rpe_m,
+        "slam.coverage_pct": cell.coverage_pct,
+        "slam.handoff_p50_ms": cell.handoff_p50_ms,
+        "slam.handoff_p99_ms": cell.handoff_p99_ms,
         "slam.cpu_mean_cores": cell.cpu_mean_cores,
         "slam.cap_cores": caps.get("cpu"),
         "slam.cap_binding": all((cell.labels.get("cap_binding") or {}).values()) if caps.get("cpu") else None,
         "slam.repeats": len(cell.runs),
         "slam.runs_succeeded": len(cell.succeeded_runs),
         "slam.system": cell.system,
+        "slam.host": cell.labels.get("host"),
         "slam.dataset": cell.dataset,
         "slam.column": cell.column,
         "slam.deadline": cell.labels.get("deadline"),
@@ -100,6 +123,7 @@ def properties(cell: Cell) -> dict[str, str]:
         "slam.artifacts": str(cell.folder) if cell.folder else None,
         "slam.warnings": "; ".join(dict.fromkeys(w for r in cell.runs for w in r.warnings)) or None,
     }
+    props.update(spread_properties(cell))
     for key in ("memory_mb", "disk_read_mbps", "disk_write_mbps", "gpu_memory_mb", "gpu_sm_pct"):
         if key in caps:
             props[f"slam.cap_{key}"] = caps[key]

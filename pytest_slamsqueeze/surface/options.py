@@ -91,18 +91,17 @@ def _sensors(s: str) -> list[str]:
     return out
 
 
+def _spread(s: str) -> str:
+    if s not in ("none", "pm", "range"):
+        raise ValueError("must be pm (mean±sd), range (min–max) or none")
+    return s
+
+
 def _tolerances(s: str) -> dict[str, float]:
-    """``loss=5,ate=0.01,spe=0.02``: allowed regression per metric (percentage points / metres)."""
-    out: dict[str, float] = {}
-    for part in filter(None, (p.strip() for p in s.split(","))):
-        key, sep, value = part.partition("=")
-        if not sep or key not in ("loss", "ate", "spe", "poses"):
-            raise ValueError(f"{part!r}: expected loss=N, ate=M, spe=M or poses=N")
-        v = float(value)
-        if not (math.isfinite(v) and v >= 0):
-            raise ValueError(f"{part!r}: tolerance must be >= 0")
-        out[key] = v
-    return out
+    """``loss=5,ate=0.01,ate%=20,spread=3,ate<0.05``: see evaluation/baseline.py."""
+    from pytest_slamsqueeze.evaluation.baseline import parse_tolerance
+
+    return parse_tolerance(s)
 
 
 OPTIONS = [
@@ -133,8 +132,13 @@ OPTIONS = [
     Option("compare", "compare each cell with the stored baseline NAME and fail regressions", default=None),
     Option("baselines", "folder of stored baselines (default: .slamsqueeze/baselines under the rootdir)",
            default=None),
-    Option("tolerance", "allowed regression for --squeeze-compare, e.g. loss=5,ate=0.01,spe=0.02",
-           default="loss=5,ate=0.01,spe=0.02", type=_tolerances),
+    Option("tolerance", "allowed regression for --squeeze-compare per metric (loss, ate, spe, rpe, poses, "
+           "coverage): absolute ate=0.01, relative ate%=20, beyond the baseline's spread spread=3 (x 1.4826 MAD), "
+           "ceiling ate<0.05 / floor coverage>90", default="loss=5,ate=0.01,spe=0.02", type=_tolerances),
+    Option("force-compare", "compare with a baseline measured on another dataset, setting or host", default=False,
+           type=_bool, flag=True),
+    Option("spread", "spread over repeats in the tables: pm (mean±sd), range (min–max) or none", default="none",
+           type=_spread),
     Option("cpusets", "with pytest-xdist: give each worker its own cores instead of serialising runs",
            default=False, type=_bool, flag=True),
 ]

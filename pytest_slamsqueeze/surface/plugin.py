@@ -16,6 +16,7 @@ import pytest
 from pytest_slamsqueeze.core import capkinds
 from pytest_slamsqueeze.surface import matrix as matrix_mod
 from pytest_slamsqueeze.surface import options as opts
+from pytest_slamsqueeze.surface import remote
 from pytest_slamsqueeze.evaluation.assertions import THRESHOLDS, assert_run
 from pytest_slamsqueeze.evaluation.results import Cell
 from pytest_slamsqueeze.constraints.scenario import Scenario, inline
@@ -28,7 +29,7 @@ MARKERS = [
     "workload=None, deadline=True, scenario=None, columns=None, experiment=None, repeats=None, "
     "rate=None, capacity=None, policy=None, warmup=None, frames=None): the constraint settings; list values are "
     "axes of the matrix",
-    "slam_assert(max_frame_loss_pct=None, min_poses=None, max_ate_m=None, max_spe_m=None, must_succeed=True): "
+    "slam_assert(max_frame_loss_pct=None, min_poses=None, max_ate_m=None, max_spe_m=None, max_rpe_m=None, min_coverage_pct=None, must_succeed=True): "
     "thresholds asserted automatically after the test body",
 ]
 
@@ -71,6 +72,13 @@ class _XdistHooks:
 
     def pytest_configure_node(self, node: Any) -> None:
         node.workerinput["slamsqueeze_results"] = str(_session(self.config).results_dir)
+        node.workerinput["slamsqueeze_host"] = remote.host_label()
+
+    def pytest_testnodedown(self, node: Any, error: Any) -> None:
+        """A worker on another host sends its cells back (xdist's channel): into the one results folder."""
+        output = getattr(node, "workeroutput", None) or {}
+        if output.get(remote.KEY):
+            remote.receive(_session(self.config).results_dir, output[remote.KEY], output.get(remote.HOST_KEY, "remote"))
 
 
 def pytest_sessionstart(session: pytest.Session) -> None:
@@ -86,6 +94,8 @@ def pytest_sessionfinish(session: pytest.Session) -> None:
     if s.is_controller:
         s.junit_suite_properties(session.config)  # before junitxml writes the file
         s.finish_findings(session.config)
+    else:
+        s.send_cells()
 
 
 def pytest_report_header(config: pytest.Config) -> list[str]:

@@ -21,11 +21,13 @@ import filelock
 import pytest
 
 from pytest_slamsqueeze.core import capkinds
-from pytest_slamsqueeze.surface import junit
+from pytest_slamsqueeze.surface import junit, remote
 from pytest_slamsqueeze.surface import options as opts
 from pytest_slamsqueeze.run.adapter import alignment_for, known_systems, load_adapter, missing_for
 from pytest_slamsqueeze.datasets import DatasetError, Sequence, open_dataset
+from pytest_slamsqueeze.surface.fingerprint import fingerprint
 from pytest_slamsqueeze.surface.host import Host
+from pytest_slamsqueeze.surface.progress import LiveProgress
 from pytest_slamsqueeze.surface.matrix import MatrixPoint
 from pytest_slamsqueeze.run.orchestrator import Orchestrator, RunContext
 from pytest_slamsqueeze.evaluation.results import Cell, RunResult
@@ -61,8 +63,13 @@ class SqueezeSession:
         self.worker_id: str | None = workerinput.get("workerid") if workerinput else None
         self.worker_count = int(workerinput.get("workercount", 1)) if workerinput else 1
         self.cache_dir = Path(self.settings["cache"] or _default_cache()).expanduser()
+        self.local_results = True  # False: a worker on another host, whose cells travel back over xdist
         if workerinput and "slamsqueeze_results" in workerinput:
             self.results_dir = Path(workerinput["slamsqueeze_results"])
+            if workerinput.get("slamsqueeze_host", remote.host_label()) != remote.host_label():
+                self.local_results = False
+                stamp = time.strftime("%Y%m%d-%H%M%S")
+                self.results_dir = (Path.cwd() / ".slamsqueeze" / f"{stamp}-{self.worker_id}").resolve()
         else:
             base = self.settings["results"]
             stamp = time.strftime("%Y%m%d-%H%M%S")
@@ -75,6 +82,8 @@ class SqueezeSession:
         self.cells: list[Cell] = []
         self.findings: list[Any] = []
         self.messages: list[str] = []
+        self.progress = LiveProgress(config)
+        self.progress.install()
         self._check_systems()
         self.baseline_dir = Path(self.settings["baselines"] or config.rootpath / ".slamsqueeze" / "baselines")
         self._baseline: dict[str, Any] | None = None
@@ -266,8 +275,17 @@ class SqueezeSession:
                 labels={"cell": point.id, "repeat": k + 1, "column": point.scenario.name,
                         "experiment": point.experiment, "nodeid": nodeid},
             )
+            expected = (len(frames) / deadline.rate_hz if deadline.rate_hz else None)
+            if runs and not deadline.enabled:
+                expected = runs[-1].wall_s
+            self.progress.begin_run(point.id, k + 1, repeats, len(frames), expected, nodeid)
             with self.run_lock():
-                runs.append(orch.execute(spec, ctx))
+                orch.on_progress = self.progress.update
+                try:
+                    runs.append(orch.execute(spec, ctx))
+                finally:
+                    orch.on_progress = None
+            self.progress.finish_run(runs[-1])
         cell = Cell(key=point.id, system=point.system_name,
                     dataset=handle.name, column=point.scenario.name, runs=runs,
                     labels={"experiment": point.experiment, "column_index": point.column, "sensor": sensor,
@@ -276,6 +294,9 @@ class SqueezeSession:
                             "capacity": deadline.capacity, "policy": deadline.policy, "repeats": repeats})
         if gpu_mode:
             cell.labels["gpu_caps"] = gpu_mode
+        cell.labels["host"] = remote.host_label()
+        cell.labels["fingerprint"] = fingerprint(point.system, cls, options, handle.sequence, frames,
+                                                 point.scenario.caps, len(self.worker_cpus() or []) or None)
         cell.labels.update(labels or {})
         self.cells.append(cell)
         self._write_cell(cell)
@@ -307,9 +328,12 @@ class SqueezeSession:
         if self._baseline is not None:
             from pytest_slamsqueeze.evaluation import baseline
 
-            cmp = baseline.compare(cell, self._baseline.get(cell.uid), self.settings["tolerance"])
+            cmp = baseline.compare(cell, self._baseline.get(cell.uid), self.settings["tolerance"],
+                                   force=bool(self.settings["force-compare"]))
             cell.labels["comparison"] = cmp.to_dict()
             self._write_cell(cell)
+            if cmp.refused:
+                pytest.fail(cmp.refusal(), pytrace=False)
             if record:
                 node._slamsqueeze_comparison = cmp
         if record:
@@ -391,11 +415,11 @@ class SqueezeSession:
             return
         from pytest_slamsqueeze.reporting import report
 
-        written = report.write_all(self.results_dir)
+        written = report.write_all(self.results_dir, self.settings["spread"])
         tr.section("slamsqueeze results")
         cells = report.load_cells(self.results_dir)
         for table in report.tables(cells):
-            tr.write_line(report.render_text(table))
+            tr.write_line(report.render_text(table, self.settings["spread"]))
             tr.write_line("")
         phases = report.phase_table(cells)
         if phases:
@@ -428,6 +452,8 @@ class SqueezeSession:
             for c in sorted(cells, key=lambda c: c["key"]):
                 cmp = c["labels"]["comparison"]
                 verdict = "REGRESSED " + ", ".join(cmp["regressions"]) if cmp["regressions"] else "ok"
+                if cmp.get("mismatches") and not cmp.get("forced"):
+                    verdict = "NOT COMPARED: measured on another " + ", ".join(cmp["mismatches"])
                 tr.write_line(f"  {c['key']}: {verdict}")
                 for line in cmp["lines"]:
                     tr.write_line(f"    {line.strip()}")
@@ -437,7 +463,18 @@ class SqueezeSession:
             path = baseline.save(report.load_cells(self.results_dir), self.baseline_dir, self.settings["save"])
             tr.write_line(f"saved baseline {self.settings['save']!r}: {path}")
 
+    def send_cells(self) -> None:
+        """On a worker of another host: this worker's cells, for the controller (xdist's workeroutput)."""
+        output = getattr(self.config, "workeroutput", None)
+        if output is None or self.local_results or not (self.results_dir / "cells").is_dir():
+            return
+        from pytest_slamsqueeze.reporting import report
+
+        output[remote.KEY] = remote.payload(self.results_dir, report.load_cells(self.results_dir))
+        output[remote.HOST_KEY] = remote.host_label()
+
     def close(self) -> None:
+        self.progress.uninstall()
         if self._cg is not None:
             self._cg.close()
             self._cg = None

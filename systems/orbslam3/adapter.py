@@ -50,6 +50,7 @@ class OrbSlam3(SystemAdapter):
     name = "orbslam3"
     sensors = tuple(SENSOR_NAMES)
     paper_sensors = ("stereo", "stereo-inertial")  # the paper's "ORB-SLAM3" and "ORB-SLAM3-I" rows
+    versions_of = ("pyorbslam3",)
 
     @classmethod
     def missing(cls) -> str | None:

@@ -24,6 +24,8 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
+from pytest_slamsqueeze.core.progress import report as report_progress
+
 _POPCOUNT = np.array([bin(i).count("1") for i in range(256)], dtype=np.uint8)
 
 
@@ -154,8 +156,14 @@ def train_file(image_paths: Sequence[Path], out: Path, k: int = 10, levels: int 
     paths = list(image_paths)
     if len(paths) > max_images:
         paths = [paths[i] for i in np.linspace(0, len(paths) - 1, max_images).astype(int)]
-    imgs = (cv2.imread(str(p), cv2.IMREAD_GRAYSCALE) for p in paths)
-    nodes = train(orb_descriptors(i for i in imgs if i is not None), k=k, levels=levels)
+    def read(paths: list[Path]) -> Iterable[np.ndarray]:
+        for n, p in enumerate(paths, 1):
+            img = cv2.imread(str(p), cv2.IMREAD_GRAYSCALE)
+            report_progress("training the ORB vocabulary (images)", n, len(paths))
+            if img is not None:
+                yield img
+
+    nodes = train(orb_descriptors(read(paths)), k=k, levels=levels)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_suffix(out.suffix + f".part{os.getpid()}")
     tmp.write_text(to_text(nodes, k, levels))
