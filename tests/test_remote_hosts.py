@@ -62,7 +62,7 @@ def test_two_hosts_send_their_cells_to_one_table_junit_and_folder(pytester, monk
         assert list(folder.glob(".slamsqueeze/*/cells/*.json")), name
     assert len(list((results / "runs").glob("*@board-?/r1/events.csv"))) == 4
     props = [{p.get("name"): p.get("value") for p in case.iter("property")}
-             for case in ET.parse(xml).getroot().iter("testcase")]
-    assert sorted(p["slam.host"] for p in props) == ["board-a", "board-a", "board-b", "board-b"]
+             for case in ET.parse(xml).getroot().iter("testcase") if case.get("name", "").startswith("test_hosts")]
+    assert sorted(p.get("slam.host", "?") for p in props) == ["board-a", "board-a", "board-b", "board-b"], props
     tables = list((results / "tables").glob("*.md"))
     assert tables and "@board-b" in tables[0].read_text()
