@@ -1,6 +1,6 @@
 # The C++ deadline iterator and runner contract are header-only; this builds the
 # deadline simulation command, benchmark and self-test, and the trivial example
-# system on the runner contract:  make -C native [BUILD=dir] [test]
+# system on the runner contract:  make -C native [BUILD=dir] [deadline|runners|test]
 # -ffp-contract=off keeps the compiler from fusing the arrival arithmetic, so
 # times stay bit-identical to the Python iterator on every architecture.
 # The runner targets need nlohmann/json (Debian: nlohmann-json3-dev).
@@ -10,10 +10,12 @@ CXXFLAGS += -std=c++17 -Wall -Wextra -Wpedantic -ffp-contract=off
 BUILD ?= build
 
 PROGRAMS = $(BUILD)/deadline_sim $(BUILD)/bench_deadline $(BUILD)/test_deadline
-RUNNERS = $(BUILD)/trivial_system
+RUNNERS = $(BUILD)/trivial_system $(BUILD)/test_runner
 
-.PHONY: all test clean
+.PHONY: all deadline runners test clean
 all: $(PROGRAMS) $(RUNNERS)
+deadline: $(PROGRAMS)
+runners: $(RUNNERS)
 
 $(BUILD)/%: %.cpp deadline_iterator.hpp | $(BUILD)
 	$(CXX) $(CXXFLAGS) -o $@ $< $(LDFLAGS)
@@ -21,11 +23,15 @@ $(BUILD)/%: %.cpp deadline_iterator.hpp | $(BUILD)
 $(BUILD)/trivial_system: examples/trivial_system.cpp slamsqueeze_runner.hpp deadline_iterator.hpp | $(BUILD)
 	$(CXX) $(CXXFLAGS) -o $@ $< $(LDFLAGS)
 
+$(BUILD)/test_runner: test_runner.cpp slamsqueeze_runner.hpp deadline_iterator.hpp | $(BUILD)
+	$(CXX) $(CXXFLAGS) -o $@ $< $(LDFLAGS)
+
 $(BUILD):
 	mkdir -p $@
 
-test: $(BUILD)/test_deadline
+test: $(BUILD)/test_deadline $(BUILD)/test_runner
 	$(BUILD)/test_deadline
+	$(BUILD)/test_runner
 
 clean:
 	rm -f $(PROGRAMS) $(RUNNERS)

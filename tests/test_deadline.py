@@ -362,7 +362,7 @@ def native_build(tmp_path_factory) -> Path:
         pytest.skip("no C++ compiler found (set CXX, or install g++) to build native/")
     build = tmp_path_factory.mktemp("native_build")
     if shutil.which("make"):
-        cmd = [["make", "-s", "-C", str(NATIVE), f"BUILD={build}", f"CXX={cxx}", "-j2"]]
+        cmd = [["make", "-s", "-C", str(NATIVE), f"BUILD={build}", f"CXX={cxx}", "-j2", "deadline"]]
     else:  # the Makefile's rule, by hand
         cmd = [[cxx, *CXXFLAGS, "-o", str(build / p), str(NATIVE / f"{p}.cpp")]
                for p in ("deadline_sim", "bench_deadline", "test_deadline")]

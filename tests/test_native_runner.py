@@ -54,10 +54,15 @@ def binary() -> Path:
     reason = _why_not_buildable()
     if reason:
         pytest.skip(reason)
-    proc = subprocess.run(["make", "-C", str(trivial_system.NATIVE), "build/trivial_system"],
-                          capture_output=True, text=True)
+    proc = subprocess.run(["make", "-C", str(trivial_system.NATIVE), "runners"], capture_output=True, text=True)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     return trivial_system.BINARY
+
+
+def test_cpp_self_test_of_the_contract(binary):
+    """native/test_runner.cpp: IMU chunk bounds, stereo pairing, association, formats, spec parsing."""
+    proc = subprocess.run([str(binary.parent / "test_runner")], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0 and "all checks passed" in proc.stdout, proc.stdout + proc.stderr
 
 
 @pytest.fixture(scope="module")
