@@ -278,7 +278,8 @@ def build_runner(runner: RunnerProject, cache_dir: Path | None = None, jobs: int
         install = runner.library.install_dir(cache_dir)
         _run(["cmake", "-S", str(runner.source), "-B", str(tmp), *runner.cmake_args,
               f"-DCMAKE_PREFIX_PATH={install}", f"-DSLAMSQUEEZE_NATIVE_DIR={NATIVE}",
-              f"-DSLAMSQUEEZE_LIBRARY_PREFIX={install}"], log_file, log)
+              f"-DSLAMSQUEEZE_LIBRARY_PREFIX={install}",
+              f"-DSLAMSQUEEZE_LIBRARY_SOURCE={runner.library.source_dir(cache_dir)}"], log_file, log)
         _run(["make", "-C", str(tmp), f"-j{_jobs(jobs)}", runner.name], log_file, log)
         if not (tmp / runner.name).is_file():
             raise BuildError(f"the runner build made no {runner.name} in {tmp}")
