@@ -5,13 +5,18 @@
 #   --with-native-systems  also install the build packages of the C++ systems (OKVIS2, ...) and build
 #                          them into the squeeze cache (slamsqueeze build all; once per machine, about
 #                          15 minutes for OKVIS2 on 2 cores; later runs find the cache and do nothing)
+#   --with-podman          also Podman (rootful, with runc and the cgroupfs manager, as the podman
+#                          runtime needs here), mmdebstrap, and the container images (`slamsqueeze
+#                          containers build`: cached, a later run only checks them)
 set -euo pipefail
 cd "$(dirname "$0")"
 WITH_NATIVE=0
+WITH_PODMAN=0
 for arg in "$@"; do
   case "$arg" in
     --with-native-systems|--with-okvis2) WITH_NATIVE=1 ;;
-    -h|--help) sed -n '2,9p' "$0"; exit 0 ;;
+    --with-podman) WITH_PODMAN=1 ;;
+    -h|--help) sed -n '2,10p' "$0"; exit 0 ;;
     *) echo "install.sh: unknown option $arg (see --help)" >&2; exit 2 ;;
   esac
 done
@@ -22,6 +27,8 @@ APT_PACKAGES=(
   stress-ng                                    # competing CPU / memory workloads
   libgl1 libegl1 libopengl0 libsm6 libice6 libx11-6 libxext6   # what the pyorbslam3 wheel links against
 )
+# crun (podman's default on Debian) refuses this kind of host's hybrid cgroups: runc beside it
+[ "$WITH_PODMAN" -eq 1 ] && APT_PACKAGES+=(podman runc mmdebstrap)
 SUDO=""
 [ "$(id -u)" -eq 0 ] || SUDO="sudo"
 apt_install() {  # installs the packages given that are not installed yet
@@ -46,5 +53,20 @@ if [ "$WITH_NATIVE" -eq 1 ]; then
   apt_install $(.venv/bin/slamsqueeze build all --apt-packages)
   # without a system's source tarball (../shared/vendor) that system is skipped, and its cells skip saying so
   .venv/bin/slamsqueeze build all --skip-missing-sources
+fi
+if [ "$WITH_PODMAN" -eq 1 ]; then
+  # a drop-in, so a containers.conf of the machine's own stays as it is
+  conf=/etc/containers/containers.conf.d/50-slamsqueeze.conf
+  $SUDO mkdir -p "$(dirname "$conf")"
+  $SUDO tee "$conf" >/dev/null <<'CONF'
+# written by pytest-slamsqueeze install.sh --with-podman
+[containers]
+default_ulimits = ["nofile=20000:20000", "nproc=4096:4096"]
+[engine]
+runtime = "runc"
+cgroup_manager = "cgroupfs"
+events_logger = "file"
+CONF
+  $SUDO .venv/bin/slamsqueeze containers build
 fi
 echo "install.sh: done; run .venv/bin/pytest suites/e1_cpu.py"

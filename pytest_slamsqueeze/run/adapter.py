@@ -54,6 +54,8 @@ class SystemAdapter:
     versions_of: ClassVar[tuple[str, ...]] = ()
     #: PyTorch-based: without HAMi-core its GPU memory can be capped through PyTorch's allocator
     torch_based: ClassVar[bool] = False
+    #: the image it runs in under ``--squeeze-runtime podman`` (containers/<name>/); default: its name
+    container: ClassVar[str] = ""
 
     # -- pytest process ----------------------------------------------------
     @classmethod

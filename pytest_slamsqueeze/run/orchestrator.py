@@ -241,7 +241,8 @@ class Orchestrator:
             env = dict(spec.env)
             if ctx.gpu_env_for is not None:
                 env.update(ctx.gpu_env_for(out))
-            handle = self.runtime.start(spec_path, out, env, group.preexec() if group is not None else None)
+            handle = self.runtime.start(spec_path, out, env, group.preexec() if group is not None else None,
+                                        group=group)
             sampler.add("slam", group if group is not None else ProcessTree(handle.pid))
             sampler.start()
             progress = Progress(out / "events.csv")
@@ -287,9 +288,13 @@ class Orchestrator:
                 workloads.close()
                 result.telemetry["workload_info"] = workloads.info()
                 result.telemetry["workload_log"] = workloads.log
+            result.labels["runtime"] = self.runtime.name
+            if handle is not None and hasattr(handle, "info"):
+                result.telemetry["runtime"] = handle.info()  # e.g. a container's start-up time
             if group is not None:
                 try:
-                    oom = oom_kills(group)
+                    # a container's kills are counted in its own group, which is gone by now
+                    oom = max(oom_kills(group), getattr(handle, "oom_kills", 0))
                     peak = group.memory_peak()  # the kernel's high-water mark, between samples too
                     if peak is not None:
                         result.telemetry["memory_peak_kernel_mb"] = peak / 2**20

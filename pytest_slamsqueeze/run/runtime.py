@@ -17,7 +17,10 @@ import time
 from pathlib import Path
 
 from pytest_slamsqueeze.core.spec import RunSpec
-from typing import Callable, Protocol
+from typing import TYPE_CHECKING, Callable, Protocol
+
+if TYPE_CHECKING:
+    from pytest_slamsqueeze.constraints.cgroups import Group
 
 
 PYTHON_RUNNER = ("-m", "pytest_slamsqueeze.run.runner")
@@ -44,10 +47,14 @@ class RunnerHandle(Protocol):
 
 
 class Runtime(Protocol):
+    """``start`` gets the run's group both ways: ``preexec`` joins a forked child to it (local),
+    ``group`` is what a runtime that cannot fork the runner itself places it under (a
+    container's ``--cgroup-parent``: ``pytest_slamsqueeze.run.podman``)."""
+
     name: str
 
     def start(self, spec_path: Path, out_dir: Path, env: dict[str, str],
-              preexec: Callable[[], None] | None) -> RunnerHandle: ...
+              preexec: Callable[[], None] | None, group: "Group | None" = None) -> RunnerHandle: ...
 
 
 class LocalProcess:
@@ -96,7 +103,7 @@ class LocalRuntime:
         self.python = python or sys.executable
 
     def start(self, spec_path: Path, out_dir: Path, env: dict[str, str],
-              preexec: Callable[[], None] | None) -> LocalProcess:
+              preexec: Callable[[], None] | None, group: "Group | None" = None) -> LocalProcess:
         log = open(out_dir / "runner.log", "ab")
         full_env = dict(os.environ)
         full_env.update(env)

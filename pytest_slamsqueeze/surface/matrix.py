@@ -22,7 +22,7 @@ from pytest_slamsqueeze.core.capkinds import KEYS as CAP_KEYS
 
 DEFAULT_SENSOR = {"tum": "rgbd"}  # every other kind: stereo
 RUN_OVERRIDES = ("repeats", "rate", "capacity", "policy", "warmup", "frames", "first_frame", "timeout",
-                 "t_max_diff", "preload", "telemetry_interval")
+                 "t_max_diff", "preload", "telemetry_interval", "runtime")
 
 
 class MarkerError(pytest.Collector.CollectError):

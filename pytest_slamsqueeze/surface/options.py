@@ -71,6 +71,15 @@ def _policy(s: str) -> str:
     return s
 
 
+RUNTIMES = ("local", "podman")
+
+
+def runtime(s: str) -> str:
+    if s not in RUNTIMES:
+        raise ValueError(f"must be one of {', '.join(RUNTIMES)}")
+    return s
+
+
 def _bool(s: str) -> bool:
     low = str(s).strip().lower()
     if low in ("1", "true", "yes", "on"):
@@ -139,6 +148,8 @@ OPTIONS = [
            type=_bool, flag=True),
     Option("spread", "spread over repeats in the tables: pm (mean±sd), range (min–max) or none", default="none",
            type=_spread),
+    Option("runtime", "where the runner runs: local (a process in the run's cgroup) or podman (a container in "
+           "it; images from `slamsqueeze containers build`)", default="local", type=runtime),
     Option("cpusets", "with pytest-xdist: give each worker its own cores instead of serialising runs",
            default=False, type=_bool, flag=True),
 ]

@@ -27,7 +27,8 @@ MARKERS = [
     "(KIND:PATH) a test runs; each may be a list (matrix axes)",
     "squeeze(*columns, " + "".join(f"{k}=None, " for k in capkinds.KEYS) +
     "workload=None, deadline=True, scenario=None, columns=None, experiment=None, repeats=None, "
-    "rate=None, capacity=None, policy=None, warmup=None, frames=None): the constraint settings; list values are "
+    "rate=None, capacity=None, policy=None, warmup=None, frames=None, runtime=None): the constraint settings; list "
+    "values are "
     "axes of the matrix",
     "slam_assert(max_frame_loss_pct=None, min_poses=None, max_ate_m=None, max_spe_m=None, max_rpe_m=None, min_coverage_pct=None, must_succeed=True): "
     "thresholds asserted automatically after the test body",

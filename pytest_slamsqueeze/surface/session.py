@@ -78,6 +78,9 @@ class SqueezeSession:
         self._cg: Any = None
         self._cg_reason: str | None = None
         self._orchestrator: Orchestrator | None = None
+        self._podman: Orchestrator | None = None  # the podman runtime's, with a cgroup tree of its own
+        self._podman_cg: Any = None
+        self._image_reasons: dict[str, str | None] = {}
         self._host: Host | None = None
         self.cells: list[Cell] = []
         self.findings: list[Any] = []
@@ -175,6 +178,46 @@ class SqueezeSession:
             self._orchestrator = Orchestrator(self._cg, cgroup_reason=self._cg_reason, cpus=self.worker_cpus())
         return self._orchestrator
 
+    def podman_orchestrator(self) -> Orchestrator:
+        """Runs in containers: the same orchestrator, a runtime that starts ``podman run`` in the
+        run's group, and a cgroup tree at the same path in every hierarchy (``podman.spanning``)."""
+        if self._podman is None:
+            from pytest_slamsqueeze.constraints.cgroups import CgroupUnavailable, detect
+            from pytest_slamsqueeze.constraints.cgroups import Session as CgroupSession
+            from pytest_slamsqueeze.run import podman
+
+            reason = None
+            try:
+                self._podman_cg = CgroupSession(podman.spanning(detect()))
+            except (CgroupUnavailable, OSError) as exc:
+                self._podman_cg, reason = None, f"cgroups unavailable: {exc}"
+            session_id = self._podman_cg.id if self._podman_cg is not None else f"p{os.getpid()}"
+            runtime = podman.PodmanRuntime(
+                session_id, lambda spec: podman.image_for(load_adapter(spec.system.adapter or spec.system.name)),
+                self.cache_dir)
+            self._podman = Orchestrator(self._podman_cg, runtime=runtime, cgroup_reason=reason,
+                                        cpus=self.worker_cpus())
+        return self._podman
+
+    def runtime(self, point: MatrixPoint) -> str:
+        value = self.setting(point, "runtime")
+        try:
+            return opts.runtime(str(value))
+        except ValueError as exc:
+            raise pytest.UsageError(f"squeeze marker runtime={value!r}: {exc}") from None
+
+    def podman_reason(self, cls: type) -> str | None:
+        """Why this system cannot run in a container here (podman missing, image not built), or None."""
+        from pytest_slamsqueeze.run import images, podman
+
+        reason = podman.missing()
+        if reason:
+            return f"podman runtime: {reason}"
+        name = podman.image_for(cls)[len(podman.IMAGE_PREFIX):]
+        if name not in self._image_reasons:
+            self._image_reasons[name] = images.status(name)
+        return self._image_reasons[name]
+
     def worker_cpus(self) -> list[int] | None:
         """With --squeeze-cpusets under xdist: this worker's own cores."""
         if not (self.settings["cpusets"] and self.worker_id is not None):
@@ -217,6 +260,10 @@ class SqueezeSession:
         needs_cgroups = any(capkinds.of(p.caps, capkinds.CGROUP) for p in point.scenario.phases)
         needs_cgroups |= any(p.workloads for p in point.scenario.phases)
         self.orchestrator()
+        if self.runtime(point) == "podman":
+            reason = self.podman_reason(cls)
+            if reason:
+                return reason
         if needs_cgroups and self._cg is None:
             return f"this constraint needs cgroups, and {self._cg_reason}"
         host = self.host()
@@ -252,7 +299,8 @@ class SqueezeSession:
         gpu_env, gpu_mode = self.host().gpu_env_for(point, cls)
         ctx = RunContext(sequence=handle.sequence, frames=frames, align=alignment_for(sensor),
                          max_diff=float(self.setting(point, "t-max-diff")), gpu_env_for=gpu_env)
-        orch = self.orchestrator()
+        runtime = self.runtime(point)
+        orch = self.podman_orchestrator() if runtime == "podman" else self.orchestrator()
         cell_dir = self.results_dir / "runs" / point.id
         n = 1
         while cell_dir.exists():  # the same setting again (a search, another experiment): keep both
@@ -291,7 +339,8 @@ class SqueezeSession:
                     labels={"experiment": point.experiment, "column_index": point.column, "sensor": sensor,
                             "caps": point.scenario.caps, "nodeid": nodeid, "deadline": point.scenario.deadline,
                             "cap_binding": runs[0].cap_binding if runs else {}, "rate_hz": deadline.rate_hz,
-                            "capacity": deadline.capacity, "policy": deadline.policy, "repeats": repeats})
+                            "capacity": deadline.capacity, "policy": deadline.policy, "repeats": repeats,
+                            "runtime": runtime})
         if gpu_mode:
             cell.labels["gpu_caps"] = gpu_mode
         cell.labels["host"] = remote.host_label()
@@ -354,9 +403,12 @@ class SqueezeSession:
     def start_controller(self, config: pytest.Config) -> None:
         """Remove what a killed earlier session left behind, and put host facts into JUnit."""
         try:
-            from pytest_slamsqueeze.constraints.cgroups import CgroupUnavailable, remove_stale
+            from pytest_slamsqueeze.constraints.cgroups import CgroupUnavailable, detect, remove_stale
+            from pytest_slamsqueeze.run import podman
 
-            self.messages += remove_stale()
+            # containers first (podman stops them), then every hierarchy a podman run may have used
+            self.messages += podman.reap_stale() if podman.podman_bin() and os.geteuid() == 0 else []
+            self.messages += remove_stale(podman.spanning(detect()))
         except (CgroupUnavailable, OSError) as exc:
             self.messages.append(f"no stale-cgroup check: {exc}")
         junit.add_host_facts(config)
@@ -478,4 +530,7 @@ class SqueezeSession:
         if self._cg is not None:
             self._cg.close()
             self._cg = None
+        if self._podman_cg is not None:
+            self._podman_cg.close()
+            self._podman_cg = None
 

@@ -1,0 +1,470 @@
+"""The Podman runtime: the runner in a container, inside the run's own cgroup.
+
+Nothing about a run changes but where the runner process lives. The
+orchestrator makes the run's group and writes its caps as for a local run; the
+container is started with ``--cgroup-parent`` set to that group, so runc puts
+the container's processes in ``<group>/libpod-<id>`` (cgroupfs manager) and
+the caps, phase changes, read-back, telemetry and OOM classification are the
+same code as for local runs. Podman is never asked to cap anything (its caps
+have known faults here: ``podman update --cpus 0`` does not lift a cap,
+``podman stats`` CPU is a lifetime average, the client ignores ``nano_cpus``).
+
+**The CLI, not the ``podman`` Python client.** Every call made here (run,
+kill, rm, ps and image inspect) is one CLI invocation. The client would need a
+``podman system service`` started and stopped by the plugin: a second
+long-lived root process per session that a killed session leaves behind for
+the reaper, one more socket hop per call, and it reports what is wrong here
+(``OOMKilled=false`` after an OOM kill, ``nano_cpus`` silently ignored), so the
+exit code and the cgroup files would be read anyway. The CLI's ``podman run``
+also gives the runner's exit code and its stdout/stderr straight into
+``runner.log``, as the local runtime does.
+
+**Paths.** The run folder, the dataset, the package's code and every absolute
+path the spec names (vocabulary, settings, a native runner's install folder)
+are bind-mounted at the same path as on the host, so the spec is the same file
+for both runtimes. The root file system is read-only, the network is ``none``
+and only the run folder is writable. The package's code is bind-mounted
+read-only, not baked in: the images hold only what changes rarely (Debian
+libraries, Python wheels, each content-hashed by ``images``), so editing the
+plugin never needs an image rebuild and never runs stale code.
+
+**Groups.** cgroupfs puts a container at the *same* path in every v1
+hierarchy, podman's ``conmon`` in ``<group>/conmon`` beside it, and both touch
+hierarchies the plugin does not use (devices, name=systemd). So podman runs
+use a session whose tree sits at the same path at the root of every mounted
+hierarchy (``spanning``); removing the run's group then removes the conmon
+group podman leaves behind in every hierarchy, and the stale-session reaper
+finds a killed session's trees everywhere. Containers carry the session id as
+a label, so ``reap_stale`` removes the containers of a killed session.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+from pytest_slamsqueeze.constraints.cgroups import Backend, Group, V1Backend, session_owner_alive
+from pytest_slamsqueeze.core.spec import RunSpec
+
+LABEL_SESSION = "slamsqueeze.session"
+LABEL_RUN = "slamsqueeze.run"
+IMAGE_PREFIX = "localhost/slamsqueeze-"
+#: where the package's code is mounted in the container (read-only)
+CODE_MOUNT = "/opt/slamsqueeze/src"
+CONTAINER_PYTHON = "/opt/venv/bin/python"
+#: the container's init (from the base image): forwards SIGTERM to the runner and reaps, so
+#: the runner is not PID 1 (which ignores signals it has no handler for, a crash included)
+INIT = ["/usr/bin/tini", "-s", "-g", "--"]
+INSTALL_HINT = "./install.sh --with-podman"
+
+
+class PodmanError(RuntimeError):
+    pass
+
+
+# --------------------------------------------------------------------------- availability
+
+
+def podman_bin() -> str | None:
+    return shutil.which("podman")
+
+
+@functools.lru_cache(maxsize=1)
+def missing() -> str | None:
+    """None when rootful Podman with runc and cgroupfs works here, else what is missing."""
+    exe = podman_bin()
+    if exe is None:
+        return f"podman is not installed ({INSTALL_HINT})"
+    if os.geteuid() != 0:
+        return "the podman runtime runs rootful (the run's cgroup belongs to root): run as root"
+    try:
+        out = subprocess.run([exe, "info", "--format", "json"], capture_output=True, text=True, timeout=60)
+    except (OSError, subprocess.TimeoutExpired) as exc:
+        return f"podman info failed: {exc}"
+    if out.returncode != 0:
+        return f"podman info failed: {(out.stderr or out.stdout).strip()[-300:]}"
+    host = json.loads(out.stdout).get("host", {})
+    runtime = (host.get("ociRuntime") or {}).get("name")
+    manager = host.get("cgroupManager")
+    if runtime != "runc":
+        return (f"podman uses the OCI runtime {runtime!r}, not runc (crun refuses hybrid cgroups): set "
+                f'runtime = "runc" in /etc/containers/containers.conf ({INSTALL_HINT})')
+    if manager != "cgroupfs":
+        return (f"podman's cgroup manager is {manager!r}, not cgroupfs (--cgroup-parent must name the run's "
+                f'group): set cgroup_manager = "cgroupfs" in /etc/containers/containers.conf ({INSTALL_HINT})')
+    return None
+
+
+def image_for(adapter_cls: type) -> str:
+    """The image a system runs in: its ``container`` attribute, else its name."""
+    name = getattr(adapter_cls, "container", "") or getattr(adapter_cls, "name", "")
+    return IMAGE_PREFIX + name
+
+
+# --------------------------------------------------------------------------- cgroups
+
+
+def spanning(backend: Backend) -> Backend:
+    """The backend with the session tree at the root of *every* hierarchy runc touches.
+
+    On v2 there is one hierarchy and the base is already one path. On v1 the
+    pytest process may sit at different paths in different hierarchies (here
+    memory is under ``/process_api/<id>``, the rest at ``/``), while cgroupfs
+    puts a container at one path in all of them; and runc and conmon also use
+    hierarchies the plugin has no controller for (devices, name=systemd), so
+    those (and a hybrid host's cgroup2 ``unified``) join the tree too, so a
+    removed group leaves nothing there.
+    """
+    if not isinstance(backend, V1Backend):
+        return backend
+    mounts = dict(backend.mounts)
+    top = os.path.commonpath(list(mounts.values())) if len(set(mounts.values())) > 1 else ""
+    for point in _v1_mount_points():
+        if not top or not point.startswith(top.rstrip("/") + "/"):
+            continue
+        key = os.path.basename(point)
+        if point not in mounts.values() and key not in mounts:
+            mounts[key] = point
+    return V1Backend(backend.fs, mounts, dict(mounts), backend.controllers, dict(backend.missing))
+
+
+def _v1_mount_points() -> list[str]:
+    points = []
+    try:
+        with open("/proc/self/mountinfo") as fh:
+            for line in fh:
+                left, _, right = line.partition(" - ")
+                if right.split()[:1] in (["cgroup"], ["cgroup2"]):  # hybrid hosts: runc uses unified/ too
+                    points.append(left.split()[4])
+    except OSError:
+        pass
+    return sorted(set(points))
+
+
+def cgroup_parent(group: Group) -> str:
+    """The group's path relative to its hierarchies' roots, which must be the same in all of them."""
+    rels = {os.sep + os.path.relpath(path, group.backend.mounts[key]) for key, path in group.paths.items()
+            if key in group.backend.mounts}
+    if len(rels) != 1:
+        raise PodmanError(f"the run's group {group.name} is at different paths in different cgroup "
+                          f"hierarchies ({', '.join(sorted(rels))}); a container can only join one path: "
+                          "make the cgroup session with podman.spanning(backend)")
+    return rels.pop()
+
+
+# --------------------------------------------------------------------------- mounts
+
+
+def _paths_in(value: Any) -> list[str]:
+    if isinstance(value, str):
+        return [value] if value.startswith("/") and os.path.exists(value) else []
+    if isinstance(value, dict):
+        return [p for v in value.values() for p in _paths_in(v)]
+    if isinstance(value, (list, tuple)):
+        return [p for v in value for p in _paths_in(v)]
+    return []
+
+
+def _covered(path: str, by: str) -> bool:
+    return path == by or path.startswith(by.rstrip("/") + "/")
+
+
+def _module_root(ref: str) -> str | None:
+    """The sys.path entry a ``module:Class`` adapter outside the package is imported from."""
+    module = ref.partition(":")[0]
+    if not module or module.startswith("pytest_slamsqueeze"):
+        return None
+    import importlib.util
+
+    try:
+        found = importlib.util.find_spec(module.split(".")[0])
+    except (ImportError, ValueError):
+        return None
+    origin = found.origin if found else None
+    if not origin or origin in ("built-in", "frozen"):
+        return None
+    top = Path(origin).parent if Path(origin).name != "__init__.py" else Path(origin).parent.parent
+    return str(top.resolve())
+
+
+def stage_code(cache_dir: Path) -> Path:
+    """A read-only copy of the package's code as Python imports it, keyed by its content hash.
+
+    The install maps ``systems/`` in as ``pytest_slamsqueeze.systems``; a copy
+    with it in place is one folder to mount, needs no import hooks in the
+    container, and a run's code is exactly what its hash names.
+    """
+    import hashlib
+    import importlib.util
+
+    import pytest_slamsqueeze
+
+    roots = {"pytest_slamsqueeze": Path(pytest_slamsqueeze.__file__).resolve().parent}
+    found = importlib.util.find_spec("pytest_slamsqueeze.systems")
+    if found and found.submodule_search_locations:
+        roots["pytest_slamsqueeze/systems"] = Path(list(found.submodule_search_locations)[0]).resolve()
+    files: list[tuple[str, Path]] = []
+    for rel, root in roots.items():
+        for f in sorted(root.rglob("*")):
+            if f.is_file() and "__pycache__" not in f.parts and f.suffix in (".py", ".yaml", ".md", ".json"):
+                relpath = f"{rel}/{f.relative_to(root)}"
+                if rel == "pytest_slamsqueeze" and relpath.startswith("pytest_slamsqueeze/systems/"):
+                    continue
+                files.append((relpath, f))
+    digest = hashlib.sha256()
+    for relpath, f in files:
+        digest.update(relpath.encode() + b"\0" + f.read_bytes() + b"\0")
+    target = Path(cache_dir) / "podman" / "code" / digest.hexdigest()[:16]
+    if not (target / ".complete").exists():
+        tmp = target.with_name(target.name + f".tmp{os.getpid()}")
+        shutil.rmtree(tmp, ignore_errors=True)
+        for relpath, f in files:
+            (tmp / relpath).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(f, tmp / relpath)
+        (tmp / ".complete").write_text("")
+        try:
+            tmp.rename(target)
+        except OSError:  # another session staged the same code first
+            shutil.rmtree(tmp, ignore_errors=True)
+    return target
+
+
+def mounts_for(spec: RunSpec, out_dir: Path, code: Path) -> tuple[list[str], list[str]]:
+    """``--volume`` arguments and the container's PYTHONPATH for one run."""
+    out = str(Path(out_dir).resolve())
+    volumes = [f"{out}:{out}:rw", f"{code}:{CODE_MOUNT}:ro"]
+    pythonpath = [CODE_MOUNT]
+    wanted: list[str] = []
+    root = _module_root(spec.system.adapter)
+    if root:
+        wanted.append(root)
+        pythonpath.append(root)
+    wanted += _paths_in(spec.dataset.path) + _paths_in(spec.system.options)
+    wanted += _paths_in(list(getattr(spec.system, "runner", []) or []))
+    chosen: list[str] = []
+    for p in sorted({str(Path(p).resolve()) for p in wanted}, key=len):
+        if _covered(p, out) or any(_covered(p, c) for c in chosen):
+            continue
+        chosen.append(p)
+    volumes += [f"{p}:{p}:ro" for p in chosen]
+    return volumes, pythonpath
+
+
+# --------------------------------------------------------------------------- the runtime
+
+
+class PodmanProcess:
+    """A ``podman run`` of one runner; ``poll``/``terminate`` as for a local runner.
+
+    The exit code is the runner's: tini exits with it, and with 128+N when the
+    runner died of signal N, which is turned back into -N as ``Popen`` reports
+    it locally (143 stays 143: the runner exits with it itself on SIGTERM).
+    While it runs it watches the container's own memory group for OOM kills:
+    on v1 the kill is counted only there, and runc deletes that group when the
+    container stops.
+    """
+
+    def __init__(self, popen: subprocess.Popen[bytes], log: Any, name: str, group: Group | None,
+                 started: float, exe: str) -> None:
+        self._popen = popen
+        self._log = log
+        self.name = name
+        self.pid = popen.pid
+        self._group = group
+        self._started = started
+        self._exe = exe
+        self._code: int | None = None
+        self.startup_s: float | None = None  # podman run -> the first process in the container's group
+        self.oom_kills = 0
+        self._child_mem: str | None = None
+        self._child_cpu: str | None = None
+
+    def info(self) -> dict[str, Any]:
+        return {"runtime": "podman", "container": self.name, "startup_s": self.startup_s}
+
+    def _watch(self) -> None:
+        if self._group is None:
+            return
+        try:
+            if self._child_cpu is None:
+                top = self._group.paths.get("cpuacct") or self._group.paths.get("cpu")
+                for d in os.listdir(top) if top else ():
+                    if d.startswith("libpod-"):
+                        self._child_cpu = os.path.join(top, d)
+                        mem = self._group.paths.get("memory")
+                        self._child_mem = os.path.join(mem, d) if mem else None
+            if self._child_cpu is not None and self.startup_s is None:
+                with open(os.path.join(self._child_cpu, "cgroup.procs")) as fh:
+                    if fh.read().strip():
+                        self.startup_s = time.monotonic() - self._started
+            if self._child_mem is not None:
+                with open(os.path.join(self._child_mem, "memory.oom_control")) as fh:
+                    for line in fh:
+                        if line.startswith("oom_kill "):
+                            self.oom_kills = max(self.oom_kills, int(line.split()[1]))
+        except (OSError, ValueError):
+            pass  # the group went away with the container: what was seen stays
+
+    def poll(self) -> int | None:
+        if self._code is not None:
+            return self._code
+        self._watch()
+        code = self._popen.poll()
+        if code is None:
+            return None
+        return self._finish(code)
+
+    def _podman(self, *args: str, timeout: float = 30.0) -> subprocess.CompletedProcess[str]:
+        return subprocess.run([self._exe, *args], capture_output=True, text=True, timeout=timeout)
+
+    def terminate(self, grace_s: float = 5.0) -> int:
+        if self._code is not None:
+            return self._code
+        if self._popen.poll() is None:
+            # to tini, which forwards it to the runner (the same SIGTERM a local runner gets)
+            if self._podman("kill", "--signal", "TERM", self.name).returncode != 0:
+                self._popen.send_signal(signal.SIGTERM)  # not created yet: podman run proxies it
+            deadline = time.monotonic() + grace_s
+            while self._popen.poll() is None and time.monotonic() < deadline:
+                self._watch()
+                time.sleep(0.02)
+            if self._popen.poll() is None:
+                self._podman("kill", "--signal", "KILL", self.name)
+                try:
+                    self._popen.wait(timeout=15)
+                except subprocess.TimeoutExpired:
+                    self._popen.kill()
+        return self._finish(self._popen.wait())
+
+    def _finish(self, code: int) -> int:
+        """Make sure the container is gone (``--rm`` normally did it) and map the exit code."""
+        self._watch()
+        try:
+            self._podman("rm", "--force", "--ignore", "--time", "0", self.name)
+        except (OSError, subprocess.TimeoutExpired):
+            pass
+        close = getattr(self._log, "close", None)
+        if close:
+            close()
+        if 128 < code < 128 + 65 and code != 143:
+            code = -(code - 128)
+        self._code = code
+        return code
+
+
+class PodmanRuntime:
+    """Starts ``runner + [spec]`` in the system's image, in the run's cgroup, with nothing else writable."""
+
+    name = "podman"
+
+    def __init__(self, session_id: str, image: Callable[[RunSpec], str], cache_dir: Path,
+                 extra_args: list[str] | None = None) -> None:
+        self.session_id = session_id
+        self.code = stage_code(cache_dir)
+        self.image = image
+        self.extra_args = list(extra_args or [])
+        exe = podman_bin()
+        if exe is None:
+            raise PodmanError(missing() or "podman is not installed")
+        self.exe = exe
+
+    def command(self, spec: RunSpec, spec_path: Path, out_dir: Path, env: dict[str, str],
+                group: Group | None) -> list[str]:
+        volumes, pythonpath = mounts_for(spec, out_dir, self.code)
+        name = f"slamsqueeze-{spec.run_id}"
+        runner = list(getattr(spec.system, "runner", []) or []) or [CONTAINER_PYTHON, "-m",
+                                                                    "pytest_slamsqueeze.run.runner"]
+        full_env = {"PYTHONUNBUFFERED": "1", "PYTHONDONTWRITEBYTECODE": "1", "HOME": str(out_dir),
+                    "PYTHONPATH": ":".join(pythonpath)}
+        full_env.update(env)
+        cmd = [self.exe, "run", "--rm", "--name", name, "--network", "none", "--read-only",
+               "--read-only-tmpfs=false", "--cap-drop", "all", "--security-opt", "no-new-privileges",
+               "--label", f"{LABEL_SESSION}={self.session_id}", "--label", f"{LABEL_RUN}={spec.run_id}",
+               "--workdir", str(out_dir), "--pull=never",
+               # the container's stdout/stderr are the CLI's, i.e. runner.log, as for a local runner,
+               # and no conmon relays (or logs) every line inside the run's CPU cap
+               "--log-driver", "passthrough"]
+        if group is not None:
+            cmd += ["--cgroup-parent", cgroup_parent(group)]
+        for v in volumes:
+            cmd += ["--volume", v]
+        for k, v in sorted(full_env.items()):
+            cmd += ["--env", f"{k}={v}"]
+        cmd += self.extra_args
+        cmd += ["--entrypoint", INIT[0], self.image(spec), *INIT[1:], *runner, str(Path(spec_path).resolve())]
+        return cmd
+
+    def start(self, spec_path: Path, out_dir: Path, env: dict[str, str],
+              preexec: Callable[[], None] | None, group: Group | None = None) -> PodmanProcess:
+        spec = RunSpec.read(spec_path)
+        cmd = self.command(spec, spec_path, out_dir, env, group)
+        (Path(out_dir) / "podman_command.txt").write_text(" ".join(cmd) + "\n")
+        log = open(Path(out_dir) / "runner.log", "ab")
+        started = time.monotonic()
+        # the CLI itself stays outside the caps (as pytest does); conmon and the container join the group
+        popen = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
+                                 cwd=str(out_dir), start_new_session=True)
+        return PodmanProcess(popen, log, f"slamsqueeze-{spec.run_id}", group, started, self.exe)
+
+
+# --------------------------------------------------------------------------- stale containers
+
+
+def session_containers(exe: str | None = None) -> dict[str, list[str]]:
+    """Session id -> names of the containers labelled with it (running or not)."""
+    exe = exe or podman_bin()
+    if exe is None:
+        return {}
+    out = subprocess.run([exe, "ps", "--all", "--filter", f"label={LABEL_SESSION}", "--format",
+                          f'{{{{.Names}}}} {{{{index .Labels "{LABEL_SESSION}"}}}}'],
+                         capture_output=True, text=True, timeout=60)
+    found: dict[str, list[str]] = {}
+    for line in out.stdout.splitlines():
+        parts = line.split()
+        if len(parts) == 2:
+            found.setdefault(parts[1], []).append(parts[0])
+    return found
+
+
+def reap_stale() -> list[str]:
+    """Remove the containers of sessions whose owner is gone; say what was removed."""
+    exe = podman_bin()
+    if exe is None:
+        return []
+    messages = []
+    for sid, names in sorted(session_containers(exe).items()):
+        if session_owner_alive(sid) is not False:
+            continue
+        res = subprocess.run([exe, "rm", "--force", "--time", "0", *names], capture_output=True, text=True,
+                             timeout=120)
+        msg = f"slamsqueeze: removed {len(names)} container(s) of stale session {sid}: {', '.join(names)}"
+        if res.returncode != 0:
+            msg += f"; PROBLEMS: {res.stderr.strip()[-300:]}"
+        messages.append(msg)
+    return messages
+
+
+def cleanup_main(argv: list[str] | None = None) -> int:
+    """``slamsqueeze cleanup``: remove stale containers, cgroups and workloads of dead sessions."""
+    from pytest_slamsqueeze.constraints.cgroups import cleanup_main as cgroups_cleanup
+
+    argv = list(sys.argv[1:] if argv is None else argv)
+    problems = False
+    if "-h" not in argv and "--help" not in argv:
+        if "--list" in argv:
+            for sid, names in sorted(session_containers().items()):
+                if session_owner_alive(sid) is False:
+                    print(f"{sid}: containers " + " ".join(names))
+        else:
+            for m in reap_stale():  # first: podman stops them, so nothing fights the cgroup reaper
+                print(m)
+                problems |= "PROBLEMS" in m
+    return max(cgroups_cleanup(argv), int(problems))

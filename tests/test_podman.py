@@ -1,0 +1,210 @@
+"""The Podman runtime with the real Podman: runs in containers inside the run's cgroup.
+
+Runs ORB-SLAM3 and small Python systems (``podman_systems``) in the ORB-SLAM3
+image on a short synthetic sequence, through the same orchestrator as local
+runs. Everything skips, with the reason, where Podman or the image is
+missing (``./install.sh --with-podman`` provides both).
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import pytest
+
+from pytest_slamsqueeze.constraints import cgroups
+from pytest_slamsqueeze.core.spec import DatasetSpec, DeadlineSpec, Phase, RunSpec, SystemSpec
+from pytest_slamsqueeze.datasets import open_dataset
+from pytest_slamsqueeze.run import images, podman
+from pytest_slamsqueeze.run.adapter import load_adapter
+from pytest_slamsqueeze.run.orchestrator import Orchestrator, RunContext
+
+HERE = Path(__file__).parent
+FRAMES = 60
+sys.path.insert(0, str(HERE))
+
+
+# --------------------------------------------------------------------------- without podman
+
+
+def test_a_group_at_different_paths_per_hierarchy_is_refused(tmp_path):
+    fs = cgroups.CgroupFS()
+    mounts = {"cpu": str(tmp_path / "cpu"), "memory": str(tmp_path / "memory")}
+    backend = cgroups.V1Backend(fs, mounts, dict(mounts), frozenset(mounts), {})
+    same = cgroups.V1Group(backend, "r", {"cpu": mounts["cpu"] + "/a/r", "memory": mounts["memory"] + "/a/r"})
+    assert podman.cgroup_parent(same) == "/a/r"
+    apart = cgroups.V1Group(backend, "r", {"cpu": mounts["cpu"] + "/a/r", "memory": mounts["memory"] + "/b/a/r"})
+    with pytest.raises(podman.PodmanError, match="different paths"):
+        podman.cgroup_parent(apart)
+
+
+def test_mounts_name_the_run_folder_writable_and_everything_else_read_only(tmp_path):
+    data, out, vocab = tmp_path / "data", tmp_path / "runs" / "r1", tmp_path / "cache" / "voc.txt"
+    for d in (data, out, vocab.parent):
+        d.mkdir(parents=True)
+    vocab.write_text("v")
+    (data / "sub").mkdir()
+    spec = RunSpec("r1", SystemSpec("x", "stereo", adapter="podman_systems:Busy",
+                                    options={"vocabulary": str(vocab), "inside": str(data / "sub"), "n": 3}),
+                   DatasetSpec("synthetic", str(data)), DeadlineSpec(), str(out))
+    volumes, pythonpath = podman.mounts_for(spec, out, tmp_path / "code")
+    assert f"{out}:{out}:rw" in volumes
+    assert f"{tmp_path / 'code'}:{podman.CODE_MOUNT}:ro" in volumes
+    assert f"{data}:{data}:ro" in volumes and f"{vocab}:{vocab}:ro" in volumes
+    assert not any(v.startswith(f"{data / 'sub'}:") for v in volumes), "a path inside a mounted one is not mounted twice"
+    assert [v for v in volumes if v.endswith(":rw")] == [f"{out}:{out}:rw"]
+    assert str(HERE.resolve()) in pythonpath  # the test adapter's module, imported in the container
+
+
+def test_staged_code_is_keyed_by_content(tmp_path):
+    a = podman.stage_code(tmp_path)
+    assert (a / "pytest_slamsqueeze" / "run" / "runner.py").is_file()
+    assert (a / "pytest_slamsqueeze" / "systems" / "orbslam3" / "adapter.py").is_file()
+    assert podman.stage_code(tmp_path) == a
+
+
+def test_without_podman_the_reason_says_how_to_install_it(monkeypatch):
+    podman.missing.cache_clear()
+    monkeypatch.setattr(podman, "podman_bin", lambda: None)
+    try:
+        assert "podman is not installed" in podman.missing() and "--with-podman" in podman.missing()
+    finally:
+        podman.missing.cache_clear()
+
+
+# --------------------------------------------------------------------------- with podman
+
+
+@pytest.fixture(scope="module")
+def ready():
+    reason = podman.missing()
+    if reason:
+        pytest.skip(reason)
+    reason = images.status("orbslam3")
+    if reason:
+        pytest.skip(reason)
+
+
+@pytest.fixture(scope="module")
+def synthetic(tmp_path_factory):
+    from pytest_slamsqueeze.datasets.synthetic import ensure_rendered
+
+    root = ensure_rendered(tmp_path_factory.mktemp("synthetic") / "seq", frames=FRAMES, seed=0)
+    seq = open_dataset("synthetic", root)
+    return seq, seq.select(0, FRAMES)
+
+
+@pytest.fixture
+def session(ready):
+    try:
+        s = cgroups.Session(podman.spanning(cgroups.detect()), register_atexit=False)
+    except cgroups.CgroupUnavailable as exc:
+        pytest.skip(f"cgroups unavailable: {exc}")
+    yield s
+    dirs = list(s.dirs.values())
+    s.close()
+    assert not any(os.path.exists(d) for d in dirs), "the session's cgroups were not removed in every hierarchy"
+
+
+def run(session, synthetic, tmp_path, *, adapter="", options=None, caps=None, name="r", deadline=False,
+        cache=None):
+    seq, frames = synthetic
+    system = load_adapter(adapter or "orbslam3")
+    if options is None:
+        options = system().prepare(seq, frames, "stereo", cache or tmp_path / "cache")
+    spec = RunSpec(run_id=f"{os.getpid()}-{name}", system=SystemSpec("orbslam3" if not adapter else system.name,
+                                                                     "stereo", adapter=adapter, options=options),
+                   dataset=DatasetSpec("synthetic", str(seq.root), count=FRAMES),
+                   deadline=DeadlineSpec(enabled=deadline, rate_hz=20.0), out_dir=str(tmp_path / name),
+                   phases=[Phase(caps=caps or {})], timeout_s=300.0)
+    runtime = podman.PodmanRuntime(session.id, lambda s: podman.image_for(system), tmp_path / "cache")
+    return Orchestrator(session, runtime=runtime).execute(spec, RunContext(seq, frames))
+
+
+def containers_of(label: str) -> list[str]:
+    out = subprocess.run(["podman", "ps", "--all", "--filter", f"label={label}", "--format", "{{.Names}}"],
+                         capture_output=True, text=True, check=True)
+    return out.stdout.split()
+
+
+def test_orbslam3_tracks_in_its_container_and_the_container_is_gone(session, synthetic, tmp_path):
+    r = run(session, synthetic, tmp_path, name="orb")
+    assert r.outcome == "succeeded", r.failure
+    assert r.labels["runtime"] == "podman" and r.delivered == FRAMES and r.poses >= FRAMES - 5
+    assert r.ate_m is not None and r.ate_m < 0.05
+    assert r.telemetry["slam"]["cpu_mean_cores"] > 0.2, "the container's CPU is counted in the run's group"
+    startup = r.telemetry["runtime"]["startup_s"]
+    assert startup is not None and 0 < startup < 30
+    assert containers_of(f"{podman.LABEL_RUN}={os.getpid()}-orb") == []
+    command = (tmp_path / "orb" / "podman_command.txt").read_text()
+    assert "--network none" in command and "--read-only" in command
+
+
+def test_half_core_cap_holds_inside_the_container(session, synthetic, tmp_path):
+    r = run(session, synthetic, tmp_path, adapter="podman_systems:Busy", options={"busy_ms": 60},
+            caps={"cpu": 0.5}, name="half")
+    assert r.outcome == "succeeded", r.failure
+    used = r.telemetry["slam"]["cpu_mean_cores"]
+    assert 0.5 * 0.95 <= used <= 0.5 * 1.05, f"{used:.3f} cores under a 0.5-core cap"
+    assert r.telemetry["slam"]["throttled_s"] > 0
+
+
+def test_memory_cap_kill_in_the_container_is_out_of_memory(session, synthetic, tmp_path):
+    r = run(session, synthetic, tmp_path, adapter="podman_systems:Busy", caps={"memory_mb": 150}, name="oom",
+            options={"busy_ms": 5, "allocate_at": 10, "allocate_mb": 400})
+    assert r.outcome == "failed"
+    assert r.failure == "out of memory (cap 150 MB)", r.failure
+    assert 8 <= r.delivered < FRAMES, "the frames before the kill are kept"
+    assert containers_of(f"{podman.LABEL_RUN}={os.getpid()}-oom") == []
+
+
+KILLED_SESSION = textwrap.dedent("""
+    import sys
+    sys.path.insert(0, {here!r})
+    from pytest_slamsqueeze.constraints import cgroups
+    from pytest_slamsqueeze.run import podman
+    from pytest_slamsqueeze.run.adapter import load_adapter
+    from pytest_slamsqueeze.core.spec import DatasetSpec, DeadlineSpec, RunSpec, SystemSpec
+    from pytest_slamsqueeze.datasets import open_dataset
+    from pytest_slamsqueeze.run.orchestrator import Orchestrator, RunContext
+    seq = open_dataset("synthetic", {root!r})
+    s = cgroups.Session(podman.spanning(cgroups.detect()))
+    print(s.id, flush=True)
+    spec = RunSpec("killed", SystemSpec("podman-busy", "stereo", adapter="podman_systems:Busy",
+                   options={{"busy_ms": 1, "sleep_s": 5}}), DatasetSpec("synthetic", {root!r}, count=30),
+                   DeadlineSpec(enabled=False), {out!r})
+    runtime = podman.PodmanRuntime(s.id, lambda spec: podman.image_for(load_adapter("podman_systems:Busy")),
+                                   {cache!r})
+    Orchestrator(s, runtime=runtime).execute(spec, RunContext(seq, seq.select(0, 30)))
+""")
+
+
+def test_a_killed_sessions_container_and_groups_are_reaped(ready, synthetic, tmp_path):
+    seq, _ = synthetic
+    script = KILLED_SESSION.format(here=str(HERE), root=str(seq.root), out=str(tmp_path / "killed"),
+                                   cache=str(tmp_path / "cache"))
+    child = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
+    try:
+        sid = child.stdout.readline().strip()
+        deadline = time.monotonic() + 120
+        while not (tmp_path / "killed" / "events.csv").exists():  # the runner runs in its container
+            assert time.monotonic() < deadline and child.poll() is None, "the container never started"
+            time.sleep(0.2)
+    finally:
+        child.send_signal(signal.SIGKILL)
+        child.wait()
+    label = f"{podman.LABEL_SESSION}={sid}"
+    assert containers_of(label), "the killed session left its container"
+    messages = podman.reap_stale()
+    assert any(sid in m and "removed" in m for m in messages), messages
+    assert containers_of(label) == []
+    messages = cgroups.remove_stale(podman.spanning(cgroups.detect()))
+    assert any(sid in m for m in messages), messages
+    left = [p for p in podman._v1_mount_points() if (Path(p) / "slamsqueeze" / sid).exists()]
+    assert left == [], f"the killed session's groups are still in {left}"
