@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import hashlib
+import os
 import shutil
 import subprocess
 import sys
@@ -34,6 +35,7 @@ from pytest_slamsqueeze.run.podman import IMAGE_PREFIX, INSTALL_HINT, podman_bin
 CONTAINERS = Path(__file__).resolve().parents[2] / "containers"
 BASE = "base"
 HASH_LABEL = "slamsqueeze.hash"
+BUILD_CA = "/run/slamsqueeze-host-ca.crt"
 
 
 def _lines(path: Path) -> list[str]:
@@ -141,11 +143,26 @@ def build_base(exe: str, log: Path) -> None:
               "--change", 'CMD ["/bin/sh"]', tar, image(BASE)], log)
 
 
+def host_ca_bundle() -> str | None:
+    """The CA bundle the host's pip trusts (a lab's TLS-inspecting proxy signs PyPI with its own CA)."""
+    import ssl
+
+    for candidate in (os.environ.get("PIP_CERT"), os.environ.get("SSL_CERT_FILE"),
+                      os.environ.get("REQUESTS_CA_BUNDLE"), ssl.get_default_verify_paths().cafile,
+                      "/etc/ssl/certs/ca-certificates.crt"):
+        if candidate and os.path.isfile(candidate):
+            return candidate
+    return None
+
+
 def build_system(exe: str, name: str, log: Path) -> None:
     folder = CONTAINERS / name
-    _run([exe, "build", "--network", "host", "--pull=never", "--label", f"{HASH_LABEL}={content_hash(name)}",
-          "--build-arg", f"BASE={image(BASE)}", "--build-arg", "PIP_PACKAGES=" + " ".join(requirements(name)),
-          "--tag", image(name), "--file", str(folder / "Containerfile"), str(folder)], log)
+    cmd = [exe, "build", "--network", "host", "--pull=never", "--label", f"{HASH_LABEL}={content_hash(name)}",
+           "--build-arg", f"BASE={image(BASE)}", "--build-arg", "PIP_PACKAGES=" + " ".join(requirements(name))]
+    ca = host_ca_bundle()
+    if ca:  # mounted for the build only: pip trusts what the host trusts, the image keeps its own CAs
+        cmd += ["--volume", f"{ca}:{BUILD_CA}:ro", "--build-arg", f"HOST_CA={BUILD_CA}"]
+    _run(cmd + ["--tag", image(name), "--file", str(folder / "Containerfile"), str(folder)], log)
 
 
 def build(name: str, force: bool = False, log: Path | None = None) -> Built:
