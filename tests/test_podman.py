@@ -137,6 +137,13 @@ def containers_of(label: str) -> list[str]:
     return out.stdout.split()
 
 
+def test_the_image_probe_names_a_module_the_image_lacks(ready, tmp_path):
+    runtime = podman.PodmanRuntime("probe", lambda s: "", tmp_path / "cache")
+    assert runtime.probe(images.image("orbslam3"), "podman_systems:Busy") is None
+    reason = runtime.probe(images.image("orbslam3"), "podman_broken:Broken")
+    assert reason and "slamsqueeze_no_such_package" in reason and "containers build orbslam3" in reason
+
+
 def test_orbslam3_tracks_in_its_container_and_the_container_is_gone(session, synthetic, tmp_path):
     r = run(session, synthetic, tmp_path, name="orb")
     assert r.outcome == "succeeded", r.failure

@@ -53,6 +53,7 @@ from typing import Any, Callable
 
 from pytest_slamsqueeze.constraints.cgroups import Backend, Group, V1Backend, session_owner_alive
 from pytest_slamsqueeze.core.spec import RunSpec
+from pytest_slamsqueeze.run.runtime import runner_argv
 
 LABEL_SESSION = "slamsqueeze.session"
 LABEL_RUN = "slamsqueeze.run"
@@ -177,6 +178,12 @@ def _covered(path: str, by: str) -> bool:
     return path == by or path.startswith(by.rstrip("/") + "/")
 
 
+def _install_dir(executable: str) -> str:
+    """A C++ runner's install folder (``<prefix>`` for ``<prefix>/bin/x``): its libraries come along."""
+    folder = Path(executable).resolve().parent
+    return str(folder.parent if folder.name == "bin" else folder)
+
+
 def _module_root(ref: str) -> str | None:
     """The sys.path entry a ``module:Class`` adapter outside the package is imported from."""
     module = ref.partition(":")[0]
@@ -248,7 +255,7 @@ def mounts_for(spec: RunSpec, out_dir: Path, code: Path) -> tuple[list[str], lis
         wanted.append(root)
         pythonpath.append(root)
     wanted += _paths_in(spec.dataset.path) + _paths_in(spec.system.options)
-    wanted += _paths_in(list(getattr(spec.system, "runner", []) or []))
+    wanted += [_install_dir(p) for p in _paths_in(list(spec.system.runner))]
     chosen: list[str] = []
     for p in sorted({str(Path(p).resolve()) for p in wanted}, key=len):
         if _covered(p, out) or any(_covered(p, c) for c in chosen):
@@ -380,8 +387,6 @@ class PodmanRuntime:
                 group: Group | None) -> list[str]:
         volumes, pythonpath = mounts_for(spec, out_dir, self.code)
         name = f"slamsqueeze-{spec.run_id}"
-        runner = list(getattr(spec.system, "runner", []) or []) or [CONTAINER_PYTHON, "-m",
-                                                                    "pytest_slamsqueeze.run.runner"]
         full_env = {"PYTHONUNBUFFERED": "1", "PYTHONDONTWRITEBYTECODE": "1", "HOME": str(out_dir),
                     "PYTHONPATH": ":".join(pythonpath)}
         full_env.update(env)
@@ -399,8 +404,36 @@ class PodmanRuntime:
         for k, v in sorted(full_env.items()):
             cmd += ["--env", f"{k}={v}"]
         cmd += self.extra_args
-        cmd += ["--entrypoint", INIT[0], self.image(spec), *INIT[1:], *runner, str(Path(spec_path).resolve())]
+        # the same argv as a local run; host paths are the same inside, the Python is the image's
+        cmd += ["--entrypoint", INIT[0], self.image(spec), *INIT[1:],
+                *runner_argv(Path(spec_path).resolve(), CONTAINER_PYTHON)]
         return cmd
+
+    def probe(self, image: str, adapter_ref: str) -> str | None:
+        """None when ``image``'s Python imports the runner and the system's module with the
+        mounted code, else the error: an image older than a new import of the plugin's skips
+        its cells with the reason instead of failing every run at start-up."""
+        modules = ["pytest_slamsqueeze.run.runner", adapter_ref.partition(":")[0]]
+        pythonpath, volumes = [CODE_MOUNT], [f"{self.code}:{CODE_MOUNT}:ro"]
+        root = _module_root(adapter_ref)
+        if root:
+            pythonpath.append(root)
+            volumes.append(f"{root}:{root}:ro")
+        cmd = [self.exe, "run", "--rm", "--network", "none", "--read-only", "--read-only-tmpfs=false",
+               "--pull=never", "--env", "PYTHONDONTWRITEBYTECODE=1", "--env", "PYTHONPATH=" + ":".join(pythonpath)]
+        for v in volumes:
+            cmd += ["--volume", v]
+        cmd += [image, CONTAINER_PYTHON, "-c", "import importlib, sys\nfor m in sys.argv[1:]: importlib.import_module(m)",
+                *modules]
+        try:
+            res = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+        except (OSError, subprocess.TimeoutExpired) as exc:
+            return f"container image {image} could not be started: {exc}"
+        if res.returncode == 0:
+            return None
+        last = (res.stderr or res.stdout).strip().splitlines()[-1:] or [f"exit code {res.returncode}"]
+        return (f"container image {image} cannot import {', '.join(modules)}: {last[0]} "
+                f"(rebuild it: slamsqueeze containers build {image.removeprefix(IMAGE_PREFIX)})")
 
     def start(self, spec_path: Path, out_dir: Path, env: dict[str, str],
               preexec: Callable[[], None] | None, group: Group | None = None) -> PodmanProcess:

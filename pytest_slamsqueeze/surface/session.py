@@ -213,10 +213,15 @@ class SqueezeSession:
         reason = podman.missing()
         if reason:
             return f"podman runtime: {reason}"
-        name = podman.image_for(cls)[len(podman.IMAGE_PREFIX):]
+        image = podman.image_for(cls)
+        name = image[len(podman.IMAGE_PREFIX):]
         if name not in self._image_reasons:
             self._image_reasons[name] = images.status(name)
-        return self._image_reasons[name]
+        ref = f"{cls.__module__}:{cls.__qualname__}"
+        if self._image_reasons[name] is None and not cls.runner(self.cache_dir) and ref not in self._image_reasons:
+            runtime = self.podman_orchestrator().runtime
+            self._image_reasons[ref] = runtime.probe(image, ref)  # type: ignore[attr-defined]
+        return self._image_reasons[name] or self._image_reasons.get(ref)
 
     def worker_cpus(self) -> list[int] | None:
         """With --squeeze-cpusets under xdist: this worker's own cores."""
