@@ -178,6 +178,35 @@ def test_memory_cap_kill_in_the_container_is_out_of_memory(session, synthetic, t
     assert containers_of(f"{podman.LABEL_RUN}={os.getpid()}-oom") == []
 
 
+def test_a_cpp_runner_runs_in_the_base_image_with_its_folder_mounted(ready, session, synthetic, tmp_path):
+    """The C++ runner contract (native/examples/trivial_system.cpp) through the container: the
+    executable is the host's, mounted read-only; the base image has only its C++ runtime."""
+    import shutil
+
+    import trivial_system
+
+    if shutil.which("g++") is None or not Path("/usr/include/nlohmann/json.hpp").is_file():
+        pytest.skip("no g++ or nlohmann/json headers to build the C++ runner (apt-get install g++ nlohmann-json3-dev)")
+    if images.status("base"):
+        pytest.skip(images.status("base"))
+    made = subprocess.run(["make", "-C", str(trivial_system.NATIVE), "build/trivial_system"], capture_output=True,
+                          text=True)
+    assert made.returncode == 0, made.stdout + made.stderr
+    seq, frames = synthetic
+    spec = RunSpec(run_id=f"{os.getpid()}-cpp", system=SystemSpec(
+                       "trivial", "stereo", options={"first_stamp": frames[0].stamp},
+                       runner=trivial_system.TrivialNative.runner(tmp_path)),
+                   dataset=DatasetSpec("synthetic", str(seq.root), count=FRAMES),
+                   deadline=DeadlineSpec(enabled=False, rate_hz=20.0), out_dir=str(tmp_path / "cpp"), timeout_s=120.0)
+    runtime = podman.PodmanRuntime(session.id, lambda s: images.image("base"), tmp_path / "cache")
+    r = Orchestrator(session, runtime=runtime).execute(spec, RunContext(seq, frames))
+    assert r.outcome == "succeeded", r.failure
+    assert r.delivered == FRAMES and r.poses == FRAMES and r.system_info.get("system") == "trivial"
+    command = (tmp_path / "cpp" / "podman_command.txt").read_text()
+    build = str(trivial_system.BINARY.parent.resolve())
+    assert f"--volume {build}:{build}:ro" in command
+
+
 KILLED_SESSION = textwrap.dedent("""
     import sys
     sys.path.insert(0, {here!r})
