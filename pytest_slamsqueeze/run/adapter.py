@@ -29,6 +29,7 @@ from pytest_slamsqueeze.datasets.base import Calibration, FrameRef, Sequence
 BUILTIN = {
     "orbslam3": "pytest_slamsqueeze.systems.orbslam3.adapter:OrbSlam3",
     "okvis2": "pytest_slamsqueeze.systems.okvis2.adapter:Okvis2",
+    "openvins": "pytest_slamsqueeze.systems.openvins.adapter:OpenVins",
 }
 ENTRY_POINT_GROUP = "slamsqueeze.systems"
 

@@ -20,8 +20,9 @@ from typing import Any
 
 from pytest_slamsqueeze.datasets.base import DatasetError, FrameRef, Sequence
 from pytest_slamsqueeze.run.adapter import NativeAdapter
+from pytest_slamsqueeze.run.build import build_library, build_runner
 
-from . import build
+from . import build as build_mod
 from . import settings as settings_mod
 
 INIT_ENV = "SLAMSQUEEZE_OPENVINS_INIT"
@@ -30,14 +31,24 @@ INIT_ENV = "SLAMSQUEEZE_OPENVINS_INIT"
 class OpenVins(NativeAdapter):
     name = "openvins"
     sensors = settings_mod.SENSORS
+    paper_sensors = ("stereo-inertial",)
 
     @classmethod
     def missing(cls, cache_dir: Path | None = None) -> str | None:
-        return build.missing(cache_dir)
+        return build_mod.RUNNER.missing(cache_dir)
 
     @classmethod
     def runner(cls, cache_dir: Path) -> list[str]:
-        return [str(build.runner_path(cache_dir))]
+        return [str(build_mod.RUNNER.binary(cache_dir))]
+
+    @classmethod
+    def apt_packages(cls) -> tuple[str, ...]:
+        return build_mod.apt_packages()
+
+    @classmethod
+    def build(cls, cache_dir: Path, tarball: str | None = None, jobs: int | None = None) -> Path:
+        build_library(build_mod.LIBRARY, cache_dir, tarball=tarball, jobs=jobs)
+        return build_runner(build_mod.RUNNER, cache_dir, jobs=jobs)
 
     def prepare(self, sequence: Sequence, frames: list[FrameRef], sensor: str, cache_dir: Path) -> dict[str, Any]:
         calib = sequence.calibration()

@@ -29,7 +29,7 @@ import numpy as np
 from pytest_slamsqueeze.core.trajectory import Trajectory
 from pytest_slamsqueeze.datasets.base import Calibration, CameraModel
 
-SENSORS = ("mono-inertial", "stereo-inertial")
+SENSORS = ("stereo-inertial", "mono-inertial")
 INIT_MODES = ("auto", "static", "dynamic")
 CONFIG = "estimator_config.yaml"
 IMU_CHAIN = "kalibr_imu_chain.yaml"

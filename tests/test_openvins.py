@@ -1,0 +1,78 @@
+"""OpenVINS end to end through its C++ runner: tracking, never initialised (with OpenVINS's reason), the row.
+
+Skips until `slamsqueeze build openvins` has built it (no test builds it: that
+takes 10 minutes or more). Runs on the embedded synthetic sequence, which the
+session renders into the cache on first use; the EuRoC test needs the shared
+recordings and skips without them.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from pytest_slamsqueeze.run.adapter import load_adapter, missing_for
+from pytest_slamsqueeze.run.build import default_cache
+
+pytest_plugins = ["pytester"]
+MISSING = missing_for(load_adapter("openvins"))
+pytestmark = pytest.mark.skipif(bool(MISSING), reason=f"OpenVINS is not built: {MISSING}")
+
+INNER = '''
+import json, pytest
+
+@pytest.mark.slam(system="openvins", sensor="stereo-inertial", dataset="{dataset}")
+@pytest.mark.squeeze(deadline=False, repeats=1, frames={frames})
+def test_cell(slam_run):
+    run = slam_run.runs[0]
+    print("RESULT " + json.dumps(dict(outcome=run.outcome, failure=run.failure, poses=run.poses,
+                                      delivered=run.delivered, ate_m=run.ate_m, info=run.system_info,
+                                      artifacts=run.artifacts)))
+'''
+
+
+def _cell(pytester: pytest.Pytester, tmp_path: Path, dataset: str, frames: int) -> dict:
+    pytester.makepyfile(test_inner=INNER.format(dataset=dataset, frames=frames))
+    # the built system and the rendered sequence are in the user's cache (pytester moves HOME)
+    result = pytester.runpytest_subprocess("-s", "-p", "no:cacheprovider", f"--squeeze-results={tmp_path / 'r'}",
+                                           f"--squeeze-cache={default_cache()}", timeout=600)
+    result.assert_outcomes(passed=1)
+    line = next(line for line in result.outlines if line.startswith("RESULT "))
+    return json.loads(line[len("RESULT "):])
+
+
+def test_tracks_the_synthetic_sequence_after_dynamic_initialisation(pytester, tmp_path):
+    """The sequence moves from its first frame, so the adapter picks dynamic initialisation."""
+    cell = _cell(pytester, tmp_path, "synthetic:embedded", frames=120)
+    assert cell["outcome"] == "succeeded", cell["failure"]
+    assert cell["delivered"] == 120
+    assert cell["info"]["init_dyn_use"] is True
+    # initialisation needs a 2 s window (40 frames) and the filter's first clones; then every frame has a pose
+    assert 50 <= cell["poses"] <= 120 - cell["info"]["initialised_at_frame"]
+    assert cell["ate_m"] is not None and cell["ate_m"] < 0.05
+    trajectory = Path(cell["artifacts"]["trajectory"]).read_text().splitlines()
+    live = Path(cell["artifacts"]["trajectory"]).with_name("poses_live.txt").read_text().splitlines()
+    assert trajectory == live  # the saved trajectory is the filter's state at each frame
+    assert "[init]: successful initialization" in Path(cell["info"]["log"]).read_text()
+
+
+def test_static_initialisation_on_a_moving_sequence_never_initialises_and_says_why(pytester, tmp_path, monkeypatch):
+    monkeypatch.setenv("SLAMSQUEEZE_OPENVINS_INIT", "static")
+    cell = _cell(pytester, tmp_path, "synthetic:embedded", frames=80)
+    assert cell["outcome"] == "failed"
+    assert cell["poses"] == 0
+    assert cell["info"]["init_dyn_use"] is False
+    assert cell["failure"].startswith("never initialised: [init]: failed static init: "), cell["failure"]
+    assert "platform moving too much" in cell["failure"]
+
+
+def test_never_initialises_on_the_resting_euroc_copy(pytester, tmp_path, shared_data):
+    v101 = shared_data / "euroc" / "V1_01_easy"
+    if not v101.is_dir():
+        pytest.skip(f"no {v101}")
+    cell = _cell(pytester, tmp_path, f"euroc:{v101}", frames=95)
+    assert cell["outcome"] == "failed" and cell["poses"] == 0
+    assert cell["info"]["init_dyn_use"] is False  # its ground truth is at rest: static initialisation
+    assert cell["failure"] == "never initialised: [init]: failed static init: no accel jerk detected"
