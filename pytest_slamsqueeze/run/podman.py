@@ -178,10 +178,21 @@ def _covered(path: str, by: str) -> bool:
     return path == by or path.startswith(by.rstrip("/") + "/")
 
 
-def _install_dir(executable: str) -> str:
-    """A C++ runner's install folder (``<prefix>`` for ``<prefix>/bin/x``): its libraries come along."""
+def _install_dirs(executable: str) -> list[str]:
+    """A C++ runner's install folder (``<prefix>`` for ``<prefix>/bin/x``) and the folder of every
+    shared library it loads from outside the system's library folders (a build tree's ``.so``):
+    the image has the Debian libraries, the host build brings the rest."""
     folder = Path(executable).resolve().parent
-    return str(folder.parent if folder.name == "bin" else folder)
+    dirs = [str(folder.parent if folder.name == "bin" else folder)]
+    try:
+        out = subprocess.run(["ldd", executable], capture_output=True, text=True, timeout=30).stdout
+    except (OSError, subprocess.TimeoutExpired):
+        return dirs
+    for line in out.splitlines():
+        lib = line.partition("=>")[2].split("(")[0].strip()
+        if lib.startswith("/") and not lib.startswith(("/lib/", "/lib64/", "/usr/lib/", "/usr/lib64/")):
+            dirs.append(str(Path(lib).resolve().parent))
+    return dirs
 
 
 def _module_root(ref: str) -> str | None:
@@ -255,7 +266,7 @@ def mounts_for(spec: RunSpec, out_dir: Path, code: Path) -> tuple[list[str], lis
         wanted.append(root)
         pythonpath.append(root)
     wanted += _paths_in(spec.dataset.path) + _paths_in(spec.system.options)
-    wanted += [_install_dir(p) for p in _paths_in(list(spec.system.runner))]
+    wanted += [d for p in _paths_in(list(spec.system.runner)) for d in _install_dirs(p)]
     chosen: list[str] = []
     for p in sorted({str(Path(p).resolve()) for p in wanted}, key=len):
         if _covered(p, out) or any(_covered(p, c) for c in chosen):
@@ -500,4 +511,14 @@ def cleanup_main(argv: list[str] | None = None) -> int:
             for m in reap_stale():  # first: podman stops them, so nothing fights the cgroup reaper
                 print(m)
                 problems |= "PROBLEMS" in m
-    return max(cgroups_cleanup(argv), int(problems))
+    code = cgroups_cleanup(argv)
+    if "-h" not in argv and "--help" not in argv and "--list" not in argv and "--root" not in " ".join(argv):
+        from pytest_slamsqueeze.constraints.cgroups import CgroupUnavailable, detect, remove_stale
+
+        try:  # what podman runs left in the hierarchies the plugin has no controller for (devices, ...)
+            for m in remove_stale(spanning(detect())):
+                print(m)
+                problems |= "PROBLEMS" in m
+        except CgroupUnavailable:
+            pass
+    return max(code, int(problems))
