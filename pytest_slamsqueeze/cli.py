@@ -10,9 +10,9 @@ import importlib
 import sys
 
 COMMANDS = {
-    "deadline-sim": ("pytest_slamsqueeze.run.deadline:sim_main", "simulate the deadline iterator on stdin"),
+    "deadline-sim": ("pytest_slamsqueeze.run.deadline_sim:sim_main", "simulate the deadline iterator on stdin"),
     "synth": ("pytest_slamsqueeze.datasets.synthetic:synth_main", "render a synthetic ASL stereo+IMU sequence"),
-    "eval": ("pytest_slamsqueeze.evaluation.metrics:eval_main", "ATE and SPE of a trajectory against ground truth"),
+    "eval": ("pytest_slamsqueeze.evaluation.metrics_cli:eval_main", "ATE and SPE of a trajectory against ground truth"),
     "report": ("pytest_slamsqueeze.reporting.report:report_main", "re-render tables and plots from a results folder"),
     "cleanup": ("pytest_slamsqueeze.run.podman:cleanup_main",
                 "remove stale containers, cgroups and workloads of dead sessions"),

@@ -24,11 +24,9 @@ from pytest_slamsqueeze.run.deadline import (
     DeadlineIterator,
     Delivery,
     VirtualClock,
-    format_sim_output,
-    run_sim,
-    sim_main,
     simulate,
 )
+from pytest_slamsqueeze.run.deadline_sim import format_sim_output, run_sim, sim_main
 
 NATIVE = Path(__file__).resolve().parents[1] / "native"
 CXXFLAGS = ["-O2", "-std=c++17", "-Wall", "-Wextra", "-Wpedantic", "-ffp-contract=off"]  # as native/Makefile

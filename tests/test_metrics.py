@@ -21,12 +21,12 @@ from pytest_slamsqueeze.evaluation.metrics import (
     AlignmentError,
     associate,
     ate,
-    eval_main,
     evaluate,
     frame_loss_pct,
     spe,
     umeyama,
 )
+from pytest_slamsqueeze.evaluation.metrics_cli import eval_main
 from pytest_slamsqueeze.core.trajectory import (
     Trajectory,
     quat_wxyz_to_rotation,
