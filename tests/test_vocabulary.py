@@ -103,3 +103,39 @@ def test_adapter_downloads_once_when_asked(tmp_path, archive, monkeypatch, share
         assert again["vocabulary_source"].startswith("cached ORBvoc.txt")
     finally:
         server.shutdown()
+
+
+def test_training_images_are_never_the_evaluated_frames(tmp_path, monkeypatch):
+    """Out of sample: another synthetic seed, or a recording's frames outside the selection."""
+    from types import SimpleNamespace
+
+    from pytest_slamsqueeze.datasets import open_dataset
+    from pytest_slamsqueeze.datasets.base import FrameRef
+    from pytest_slamsqueeze.datasets.synthetic import render
+    from pytest_slamsqueeze.systems.orbslam3 import adapter
+
+    monkeypatch.setattr(adapter, "TRAINING_FRAMES", 4)
+    seq = open_dataset("synthetic", render(tmp_path / "seq", frames=6, seed=3, width=64, height=48))
+    images, where = adapter.training_images(seq, seq.frames, tmp_path / "cache")
+    assert len(images) == 4 and "synthetic seed 1003" in where and "evaluated sequence is seed 3" in where
+    evaluated = {p.resolve() for f in seq.frames for p in f.paths.values()}
+    assert not evaluated & {Path(p).resolve() for p in images}
+
+    frames = [FrameRef(i, i * 0.05, {"cam0": tmp_path / f"{i}.png"}) for i in range(300)]
+    rec = SimpleNamespace(kind="euroc", root=tmp_path / "rec", frames=frames)
+    images, where = adapter.training_images(rec, frames[100:200], tmp_path / "cache")
+    assert len(images) == 200 and "outside the evaluated selection (frames 100..199" in where
+    assert frames[150].paths["cam0"] not in images
+    images, where = adapter.training_images(rec, frames[10:290], tmp_path / "cache")
+    assert len(images) == 300 and "IN SAMPLE" in where
+
+
+def test_tables_name_the_trained_vocabulary_under_the_table():
+    from pytest_slamsqueeze.reporting.tables import render_text, tables
+
+    cell = {"key": "orbslam3-stereo-synthetic-deadline", "system": "orbslam3", "dataset": "synthetic:x",
+            "column": "deadline", "entry": "0/0.010/0.012 [500]", "labels": {"sensor": "stereo", "experiment": "E1"},
+            "run_results": [{"system_info": {"vocabulary_source": "trained k=10 L=4 from 200 frames of synthetic "
+                                                                  "seed 1000"}}]}
+    text = render_text(tables([cell])[0])
+    assert text.splitlines()[-1] == "vocabulary of orbslam3 stereo: trained k=10 L=4 from 200 frames of synthetic seed 1000"

@@ -57,6 +57,12 @@ def column_label(cell: dict[str, Any]) -> str:
     return cell["column"] + ("*" if binding and not all(binding.values()) else "")
 
 
+def vocabularies(cell: dict[str, Any]) -> list[str]:
+    """Where the trained vocabularies of a cell's runs came from (none for a published one)."""
+    sources = [(r.get("system_info") or {}).get("vocabulary_source") for r in cell.get("run_results") or []]
+    return list(dict.fromkeys(s for s in sources if s and s.startswith("trained")))
+
+
 def tables(cells: list[dict[str, Any]]) -> list[Table]:
     by_key: dict[tuple[str, str], Table] = {}
     order: dict[tuple[str, str], dict[str, int]] = {}
@@ -71,11 +77,11 @@ def tables(cells: list[dict[str, Any]]) -> list[Table]:
         col = column_label(cell)
         order.setdefault(key, {})
         order[key][col] = min(order[key].get(col, 10**6), int(cell.get("labels", {}).get("column_index", 0)))
-        table.rows.setdefault(row_label(cell, len(hosts[key]) > 1), {})[col] = cell
-        if col.endswith("*"):
-            note = "* cap above this host's cores: not binding"
-            if note not in table.notes:
-                table.notes.append(note)
+        row = row_label(cell, len(hosts[key]) > 1)
+        table.rows.setdefault(row, {})[col] = cell
+        notes = ["* cap above this host's cores: not binding"] if col.endswith("*") else []
+        notes += [f"vocabulary of {row}: {v}" for v in vocabularies(cell)]
+        table.notes += [n for n in notes if n not in table.notes]
     for key, table in by_key.items():
         table.columns = sorted(order[key], key=lambda c: (order[key][c], c))
     return sorted(by_key.values(), key=lambda t: (t.experiment, t.dataset))

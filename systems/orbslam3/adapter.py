@@ -62,7 +62,7 @@ class OrbSlam3(SystemAdapter):
 
     # -- pytest process ----------------------------------------------------
     def prepare(self, sequence: Sequence, frames: list[FrameRef], sensor: str, cache_dir: Path) -> dict[str, Any]:
-        vocab, source = self._vocabulary(sequence, cache_dir)
+        vocab, source = self._vocabulary(sequence, cache_dir, frames)
         calib = sequence.calibration()
         text = settings_mod.settings_text(calib, sensor)
         digest = hashlib.sha256(text.encode()).hexdigest()[:12]
@@ -80,7 +80,8 @@ class OrbSlam3(SystemAdapter):
             "T_BS": cam.T_BS,
         }
 
-    def _vocabulary(self, sequence: Sequence, cache_dir: Path) -> tuple[Path, str]:
+    def _vocabulary(self, sequence: Sequence, cache_dir: Path,
+                    frames: list[FrameRef] | None = None) -> tuple[Path, str]:
         """Which vocabulary, by ``SLAMSQUEEZE_ORB_VOCABULARY``: auto (default), download, train, or a path.
 
         auto: ``PYORBSLAM3_VOCAB``, else a cached ORBvoc.txt, else one trained
@@ -108,13 +109,13 @@ class OrbSlam3(SystemAdapter):
                 if not cached.is_file():
                     vocabulary.download_orbvoc(cached, url, sha1)
             return cached, f"downloaded ORBvoc.txt from {url} (SHA-1 {sha1})"
-        images = [next(iter(f.paths.values())) for f in sequence.frames]
+        images, where = training_images(sequence, frames or sequence.frames, cache_dir)
         key = vocabulary.images_key(images, 10, 4)
         out = cache_dir / "orbslam3" / "vocabulary" / f"{sequence.kind}-{key}-k10L4.txt"
         with _locked(out.with_suffix(".lock")):  # xdist workers share one training
             if not out.is_file():
                 vocabulary.train_file(images, out)
-        return out, f"trained k=10 L=4 from {len(images)} frames of {sequence.root}"
+        return out, f"trained k=10 L=4 from {where}"
 
     # -- runner process ----------------------------------------------------
     def start(self, options: dict[str, Any], sensor: str, calibration: Calibration) -> None:
@@ -235,6 +236,52 @@ class OrbSlam3(SystemAdapter):
             out["save_crash"] = (f"ORB-SLAM3 died ({self._save_crash}) saving its trajectory: "
                                  "no map with a keyframe, or it hung")
         return out
+
+
+MIN_TRAINING_FRAMES = 50
+TRAINING_SEED_OFFSET = 1000  # the vocabulary of synthetic seed s is trained on seed s + 1000
+TRAINING_FRAMES = 200
+
+
+def training_images(sequence: Sequence, selection: list[FrameRef], cache_dir: Path) -> tuple[list[Path], str]:
+    """Images to train the vocabulary on, none of them evaluated, and where they came from.
+
+    A synthetic sequence: another seed's render (same camera, another room and
+    path). A recording: its frames outside the evaluated selection, when at
+    least MIN_TRAINING_FRAMES lie outside it; otherwise the whole recording,
+    marked in-sample.
+    """
+    def first_image(frames: list[FrameRef]) -> list[Path]:
+        return [next(iter(f.paths.values())) for f in frames]
+
+    root = Path(sequence.root)
+    meta = root / "synthetic.yaml"
+    if sequence.kind == "synthetic" and meta.is_file():
+        import yaml
+
+        from pytest_slamsqueeze.datasets import open_dataset
+        from pytest_slamsqueeze.datasets.synthetic import ensure_rendered
+
+        params = (yaml.safe_load(meta.read_text()) or {}).get("params") or {}
+        seed = int(params.get("seed", 0)) + TRAINING_SEED_OFFSET
+        kw = {k: params[k] for k in ("rate_hz", "width", "height") if k in params}
+        out = cache_dir / "synthetic" / f"vocabulary-seed{seed}-{TRAINING_FRAMES}"
+        with _locked(out.parent / f".{out.name}.lock"):
+            ensure_rendered(out, frames=TRAINING_FRAMES, seed=seed, **kw)
+        train = open_dataset("synthetic", out)
+        return first_image(list(train.frames)), (f"{len(train.frames)} frames of synthetic seed {seed} "
+                                                 f"(out of sample: the evaluated sequence is seed "
+                                                 f"{params.get('seed', 0)})")
+    chosen = {f.index for f in selection}
+    outside = [f for f in sequence.frames if f.index not in chosen]
+    span = f"{min(chosen)}..{max(chosen)}" if chosen else "none"
+    if len(outside) >= MIN_TRAINING_FRAMES:
+        return first_image(outside), (f"{len(outside)} frames of {root} outside the evaluated selection "
+                                      f"(frames {span}; out of sample)")
+    return first_image(list(sequence.frames)), (f"{len(sequence.frames)} frames of {root}, IN SAMPLE: the "
+                                                f"evaluated frames {span} are among them (only {len(outside)} "
+                                                f"frames lie outside the selection; select fewer for an "
+                                                f"out-of-sample vocabulary)")
 
 
 def _locked(path: Path) -> filelock.FileLock:
