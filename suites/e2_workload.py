@@ -1,7 +1,8 @@
 """E2: CPU caps versus competing CPU workloads that leave the same average CPU use (Table "E2").
 
-For each E1 cap the test first measures the system's mean CPU use under that
-cap, then searches the number of stress-ng CPU workers that brings the
+For each E1 cap the test takes the system's mean CPU use under that cap from
+the E1 cell of this session (or measures that cell, with the session's
+repeats, when E1 did not run), then searches the number of stress-ng CPU workers that brings the
 uncapped system's mean CPU use to the same value, and runs the cell with that
 many workers. Every probe of the search is a real run, kept in the results
 (experiment "E2-search") and recorded in JUnit as ``slam.e2_search``.
@@ -42,7 +43,9 @@ def search_workers(cpu_use, target: float, max_workers: int = MAX_WORKERS) -> in
                      experiment="E2")
 def test_e2(squeeze_point, slam_runner, record_property):
     cap, label = squeeze_point.scenario.caps["cpu"], squeeze_point.scenario.name
-    reference = slam_runner(point=squeeze_point, cpu=cap, repeats=1, experiment="E2-reference", column=label)
+    # the capped cell the findings compare with: E1's when this session measured it, else measured here
+    # with the same repeats (never a one-run re-measurement)
+    reference = slam_runner(point=squeeze_point, cpu=cap, experiment="E2-reference", column=label, reuse=True)
     target = reference.cpu_mean_cores
     assert target is not None, "no CPU measurement in the capped reference run"
     probes: dict[int, float] = {}
@@ -61,5 +64,6 @@ def test_e2(squeeze_point, slam_runner, record_property):
     record_property("slam.e2_workers", str(workers))
     record_property("slam.e2_search", json.dumps({str(w): round(u, 4) for w, u in sorted(probes.items())}))
     wl = [{"kind": "stress-cpu", "workers": workers}] if workers else []
-    cell = slam_runner(point=squeeze_point, workloads=wl, column=label, record=True, note=str(workers))
+    cell = slam_runner(point=squeeze_point, workloads=wl, column=label, record=True, note=str(workers),
+                       labels={"e2_reference": reference.uid, "e2_cap": cap, "e2_target_cores": target})
     assert cell.runs

@@ -182,7 +182,9 @@ def slam_runner(squeeze_session: SqueezeSession, request: pytest.FixtureRequest)
 
     ``slam_runner(point=squeeze_point, cpu=0.5)`` reruns this test's system and
     dataset under other caps; ``system=``/``dataset=``/``sensor=`` name them
-    directly. ``record=True`` makes the cell this test's result (JUnit
+    directly. ``reuse=True`` returns the cell this session already measured for
+    the same setting (E1's, for E2's reference), with all its repeats, instead
+    of measuring it again; ``labels`` go into the cell's labels. ``record=True`` makes the cell this test's result (JUnit
     properties, slam_assert); ``note`` is shown in parentheses in the table.
     """
 
@@ -190,7 +192,7 @@ def slam_runner(squeeze_session: SqueezeSession, request: pytest.FixtureRequest)
             scenario: Scenario | None = None, column: str | None = None, experiment: str | None = None,
             workloads: list[dict[str, Any]] | None = None, deadline: bool = True,
             point: matrix_mod.MatrixPoint | None = None, record: bool = False, note: str | None = None,
-            **kwargs: Any) -> Cell:
+            labels: dict[str, Any] | None = None, reuse: bool = False, **kwargs: Any) -> Cell:
         overrides = dict(point.overrides) if point is not None else {}
         overrides.update({k: kwargs.pop(k) for k in list(kwargs) if k in matrix_mod.RUN_OVERRIDES})
         if scenario is None:
@@ -208,6 +210,9 @@ def slam_runner(squeeze_session: SqueezeSession, request: pytest.FixtureRequest)
             experiment=experiment or (point.experiment if point is not None else request.module.__name__),
             overrides=tuple(overrides.items()), dataset_tag=point.dataset_tag if point is not None else "",
         )
-        return squeeze_session.run_point(new, request.node, record=record, labels={"note": note} if note else None)
+        if reuse and (same := squeeze_session.measured_cell(new)) is not None:
+            return same
+        extra = {**(labels or {}), **({"note": note} if note else {})}
+        return squeeze_session.run_point(new, request.node, record=record, labels=extra or None)
 
     return run

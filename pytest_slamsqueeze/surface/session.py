@@ -363,6 +363,28 @@ class SqueezeSession:
         data["run_results"] = [r.to_dict() for r in cell.runs]
         (folder / f"{cell.uid}.json").write_text(json.dumps(data, indent=2, sort_keys=True))
 
+    def measured_cell(self, point: MatrixPoint) -> Cell | None:
+        """The cell of the same setting measured earlier in this session (by any xdist worker), with the
+        repeats and deadline settings this point would use; None when there is none."""
+        repeats = int(self.setting(point, "repeats"))
+        for data in sorted((self.results_dir / "cells").glob("*.json")) if (self.results_dir / "cells").is_dir() else []:
+            try:
+                cell = json.loads(data.read_text())
+            except (OSError, ValueError):
+                continue
+            labels = cell.get("labels", {})
+            if (cell.get("key") != point.id or str(labels.get("experiment", "")).endswith("-search")
+                    or labels.get("repeats") != repeats or labels.get("capacity") != int(self.setting(point, "capacity"))
+                    or labels.get("policy") != self.setting(point, "policy")
+                    or len(cell.get("run_results") or []) != repeats):
+                continue
+            runs = [RunResult.from_dict(r) for r in cell["run_results"]]
+            if not all(r.valid for r in runs):
+                continue
+            return Cell(key=cell["key"], system=cell["system"], dataset=cell["dataset"], column=cell["column"],
+                        runs=runs, labels=labels)
+        return None
+
     def _write_skip(self, point: MatrixPoint, reason: str) -> None:
         """Skipped points as files, so the findings can say why an experiment has no cells (xdist too)."""
         folder = self.results_dir / "skips"

@@ -1,0 +1,67 @@
+"""E2 compares with the capped cell the session already measured (E1's), not a one-run re-measurement."""
+
+from __future__ import annotations
+
+import json
+import textwrap
+from pathlib import Path
+
+import pytest
+
+from pytest_slamsqueeze.datasets.synthetic import render
+
+pytest_plugins = ["pytester"]
+
+ADAPTER = '''
+from pytest_slamsqueeze.run.adapter import SystemAdapter, TrackOutput
+
+
+class Still(SystemAdapter):
+    name = "still"
+    sensors = ("stereo",)
+
+    def start(self, options, sensor, calibration):
+        self.stamps = []
+
+    def track(self, frame, images, imu):
+        self.stamps.append(frame.stamp)
+        return TrackOutput(True, "OK", (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0))
+
+    def finish(self, trajectory_path):
+        trajectory_path.write_text("".join(f"{t:.9f} 0 0 0 0 0 0 1\\n" for t in self.stamps))
+'''
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory) -> Path:
+    return render(tmp_path_factory.mktemp("synth") / "seq", frames=8, width=96, height=64, seed=5)
+
+
+def test_slam_runner_reuses_the_cell_of_the_same_setting(pytester, monkeypatch, tiny) -> None:
+    pytester.makepyfile(still=ADAPTER)
+    monkeypatch.setenv("PYTHONPATH", str(pytester.path))
+    pytester.makepyfile(test_two=textwrap.dedent('''
+        import pytest
+
+        @pytest.mark.slam(system="still:Still")
+        @pytest.mark.squeeze(columns=[{"label": "deadline"}], experiment="E1")
+        def test_a_measures(slam_run):
+            assert len(slam_run.runs) == 2
+
+        @pytest.mark.slam(system="still:Still")
+        @pytest.mark.squeeze(columns=[{"label": "deadline"}], experiment="E2")
+        def test_b_reuses(squeeze_point, slam_runner):
+            same = slam_runner(point=squeeze_point, experiment="E2-reference", reuse=True)
+            assert same.labels["experiment"] == "E1" and len(same.runs) == 2
+            other = slam_runner(point=squeeze_point, experiment="E2-reference", repeats=1, reuse=True)
+            assert other.labels["experiment"] == "E2-reference" and len(other.runs) == 1  # other repeats: measured
+            cell = slam_runner(point=squeeze_point, record=True, labels={"e2_reference": same.uid})
+            assert cell.labels["e2_reference"] == same.uid
+    '''))
+    results = pytester.path / "results"
+    result = pytester.runpytest_subprocess("--squeeze-dataset", f"synthetic:{tiny}", "--squeeze-repeats", "2",
+                                           "--squeeze-results", str(results), "--squeeze-cache",
+                                           str(pytester.path / "cache"), "-p", "no:cacheprovider")
+    result.assert_outcomes(passed=2)
+    experiments = sorted(json.loads(p.read_text())["labels"]["experiment"] for p in (results / "cells").glob("*.json"))
+    assert experiments == ["E1", "E2", "E2-reference"]  # E1 measured once, reused by E2
