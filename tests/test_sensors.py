@@ -51,3 +51,17 @@ def test_suites_collect_both_orbslam3_rows(pytester):
                                  "*test_e1[[]orbslam3-stereo-inertial-synthetic-cpu0.5[]]"])
     only = pytester.runpytest_subprocess(str(suite), "--collect-only", "-q", "--squeeze-sensors", "stereo-inertial")
     assert "orbslam3-stereo-synthetic" not in only.stdout.str()
+
+
+def test_paper_profile_fills_what_nobody_set(pytester):
+    pytester.makepyfile(test_p='''
+        def test_p(squeeze_session):
+            s = squeeze_session.settings
+            print("SETTINGS", s["frames"], s["capacity"], s["policy"], s["warmup"], s["repeats"],
+                  s.sources["repeats"], s.sources["frames"])
+    ''')
+    result = pytester.runpytest_subprocess("-s", "--squeeze-profile", "paper", "--squeeze-repeats", "1")
+    result.stdout.fnmatch_lines(["*profile paper;*",
+                                 "*SETTINGS 500 2 drop_oldest 0 1 --squeeze-repeats --squeeze-profile paper"])
+    bad = pytester.runpytest_subprocess("--squeeze-profile", "fast")
+    bad.stderr.fnmatch_lines(["*--squeeze-profile*must be one of paper*"])

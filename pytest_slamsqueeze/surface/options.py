@@ -113,7 +113,24 @@ def _tolerances(s: str) -> dict[str, float]:
     return parse_tolerance(s)
 
 
+# What the paper used (its Setup section): 500 frames at the dataset's nominal rate (EuRoC 20 Hz, TUM 30 Hz,
+# KITTI 10 Hz; the embedded synthetic sequence is EuRoC-style 20 Hz stereo + IMU), a 2-frame buffer,
+# drop-oldest, no warm-up, 3 repeats. The caps, workloads, budgets and E6's 30 % / 20 % / 50 % split are
+# the suites' own (suites/e1_cpu.py ... e6_recovery.py), which are the paper's.
+PROFILES: dict[str, dict[str, Any]] = {
+    "paper": {"frames": 500, "rate": None, "capacity": 2, "policy": "drop_oldest", "warmup": 0, "repeats": 3},
+}
+
+
+def _profile(s: str) -> str:
+    if s not in PROFILES:
+        raise ValueError(f"must be one of {', '.join(PROFILES)}")
+    return s
+
+
 OPTIONS = [
+    Option("profile", "settings preset: 'paper' = 500 frames at the nominal rate, buffer 2, drop_oldest, "
+           "warmup 0, 3 repeats; options given explicitly still win", default=None, type=_profile),
     Option("dataset", f"dataset as KIND:PATH (KIND: {', '.join(DATASET_KINDS)}; 'synthetic:embedded' renders "
            "the default sequence); repeat for several", default=[f"synthetic:{EMBEDDED}"], multiple=True),
     Option("data-root", "folder that relative dataset paths are resolved against", default=None),
@@ -208,6 +225,9 @@ def resolve(config: pytest.Config) -> Settings:
             settings.values[o.name], settings.sources[o.name] = o.default, "default"
             continue
         settings.values[o.name], settings.sources[o.name] = _convert(o, raw, source), source
+    for name, value in PROFILES.get(settings["profile"], {}).items():
+        if settings.sources[name] == "default":  # a profile only fills what nobody set
+            settings.values[name], settings.sources[name] = value, f"--squeeze-profile {settings['profile']}"
     _check_datasets(settings)
     return settings
 

@@ -482,7 +482,9 @@ class SqueezeSession:
 
     def report_header(self) -> list[str]:
         datasets = ", ".join(f"{k}:{p}" for k, p in self.datasets())
-        return [f"slamsqueeze: datasets {datasets}; repeats {self.settings['repeats']}; results {self.results_dir}"]
+        profile = f"profile {self.settings['profile']}; " if self.settings["profile"] else ""
+        return [f"slamsqueeze: {profile}datasets {datasets}; repeats {self.settings['repeats']}; "
+                f"results {self.results_dir}"]
 
     def terminal_summary(self, tr: Any) -> None:
         if not self.is_controller:
