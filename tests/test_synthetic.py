@@ -217,10 +217,13 @@ ORB_SCRIPT = textwrap.dedent(
     import pyorbslam3
     from pytest_slamsqueeze.datasets import open_dataset
     from pytest_slamsqueeze.systems.orbslam3.settings import write_settings
+    from pytest_slamsqueeze.systems.orbslam3.adapter import training_images
     from pytest_slamsqueeze.systems.orbslam3.vocabulary import train_file
 
     seq, work = open_dataset("synthetic", sys.argv[1]), Path(sys.argv[2])
-    vocab = train_file([f.paths["cam0"] for f in seq.frames], work / "voc.txt")
+    images, where = training_images(seq, seq.frames, work / "cache")  # out of sample, as the adapter does
+    vocab = train_file(images, work / "voc.txt")
+    print("VOCABULARY " + where)
     settings = write_settings(work / "settings.yaml", seq.calibration(), "stereo")
     slam = pyorbslam3.Slam(str(vocab), str(settings), pyorbslam3.Sensor.STEREO)
     states, times = [], []
