@@ -49,6 +49,8 @@ class SystemAdapter:
     sensors: ClassVar[tuple[str, ...]] = ()
     #: the modes the paper runs it in (``sensor="paper"``, the suites' rows); default: the first of ``sensors``
     paper_sensors: ClassVar[tuple[str, ...]] = ()
+    #: what is known not to work per mode (a failed run in that mode carries it as a warning)
+    sensor_notes: ClassVar[dict[str, str]] = {}
     #: the system computes on a GPU (GPU caps and GPU workloads concern it)
     uses_gpu: ClassVar[bool] = False
     #: distributions whose versions identify the system in a baseline's fingerprint (e.g. its wheel)

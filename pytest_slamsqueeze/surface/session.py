@@ -339,6 +339,10 @@ class SqueezeSession:
                 finally:
                     orch.on_progress = None
             self.progress.finish_run(runs[-1])
+        known = getattr(cls, "sensor_notes", {}).get(sensor)
+        for run in runs:
+            if known and not run.succeeded:
+                run.warnings.append(f"{point.system} {sensor}: {known}")
         cell = Cell(key=point.id, system=point.system_name,
                     dataset=handle.name, column=point.scenario.name, runs=runs,
                     labels={"experiment": point.experiment, "column_index": point.column, "sensor": sensor,

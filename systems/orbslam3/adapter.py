@@ -51,6 +51,12 @@ class OrbSlam3(SystemAdapter):
     sensors = tuple(SENSOR_NAMES)
     paper_sensors = ("stereo", "stereo-inertial")  # the paper's "ORB-SLAM3" and "ORB-SLAM3-I" rows
     versions_of = ("pyorbslam3",)
+    sensor_notes = {
+        "mono": "does not work on the embedded synthetic sequence: uncapped, no run succeeded (issue 11); "
+                "monocular initialisation there is not investigated yet -- use stereo or a recording",
+        "mono-inertial": "does not work on the embedded synthetic sequence: 9 poses of 500 uncapped (issue 11); "
+                         "not investigated yet -- use stereo-inertial or a recording",
+    }
 
     @classmethod
     def missing(cls) -> str | None:
