@@ -66,6 +66,8 @@ def test_report_command_renders_the_tables_in_the_papers_form(tmp_path):
     assert rows[0].startswith("system,column,frame_loss_pct,ate_m,spe_m,poses,failed")
     assert len(rows) == 4
     assert json.loads((folder / "results.json").read_text())["cells"]
+    assert "Paper findings: " in out and (folder / "findings.md").is_file()  # re-rendered with the tables
+    assert len(json.loads((folder / "findings.json").read_text())["findings"]) == 14
 
 
 def test_report_refuses_a_folder_that_is_not_a_results_folder(tmp_path):

@@ -258,6 +258,11 @@ def test_orbslam3_stereo_tracks_the_rendered_sequence(tmp_path):
     from pytest_slamsqueeze.core.trajectory import read_tum
 
     root = render(tmp_path / "seq", frames=200, seed=0)
+    from pytest_slamsqueeze.datasets import open_dataset
+    from pytest_slamsqueeze.systems.orbslam3.adapter import training_images
+
+    seq = open_dataset("synthetic", root)
+    training_images(seq, seq.frames, tmp_path / "cache")  # renders the other seed here, outside the 300 s below
     # in a subprocess: ORB-SLAM3 kills its whole process on a bad vocabulary or settings file
     proc = subprocess.run([sys.executable, "-c", ORB_SCRIPT, str(root), str(tmp_path)],
                           capture_output=True, text=True, timeout=300)

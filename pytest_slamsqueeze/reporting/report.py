@@ -97,6 +97,11 @@ def report_main(argv: list[str]) -> int:
     phases = phase_table(cells)
     if phases:
         print(phases + "\n")
-    for path in write_all(args.results_dir, args.spread):
+    from pytest_slamsqueeze.reporting import findings
+
+    outcomes = findings.write(args.results_dir)  # with the host context the session stored
+    print(findings.render_text(outcomes) + "\n")
+    for path in write_all(args.results_dir, args.spread) + [args.results_dir / "findings.md",
+                                                            args.results_dir / "findings.json"]:
         print(f"wrote {path}")
     return 0
