@@ -16,10 +16,10 @@ def test_e1_and_e6_on_a_short_sequence_decide_their_findings(pytester, tmp_path)
     pytest.importorskip("pyorbslam3", reason="ORB-SLAM3 (pyorbslam3) is not installed")
     if os.geteuid() != 0:
         pytest.skip("CPU caps need cgroups, which need root")
-    xml, results = tmp_path / "out.xml", tmp_path / "res"
+    out_xml, results = tmp_path / "out.xml", tmp_path / "res"
     result = pytester.runpytest_subprocess(
         str(SUITES / "e1_cpu.py"), str(SUITES / "e6_recovery.py"), "-k", "deadline or cpu0.5 or e6",
-        "--squeeze-frames", "80", "--squeeze-repeats", "1", f"--junitxml={xml}", f"--squeeze-results={results}",
+        "--squeeze-frames", "80", "--squeeze-repeats", "1", f"--junitxml={out_xml}", f"--squeeze-results={results}",
         "-p", "no:cacheprovider", timeout=900)
     result.stdout.fnmatch_lines(["*slamsqueeze findings*", "Paper findings: *"])
     data = json.loads((results / "findings.json").read_text())
@@ -34,6 +34,10 @@ def test_e1_and_e6_on_a_short_sequence_decide_their_findings(pytester, tmp_path)
     assert any("saved poses from the clean phase" in m for m in verdicts["E6.1"]["measured"])
     for fid in ("E3.1", "E3.2", "E4.2"):
         assert verdicts[fid]["verdict"] == "not decidable here"
-    text = xml.read_text()
-    assert text.count("finding_E") == 14 * (1 if "|slam.finding" not in text else 1)
+    import xml.etree.ElementTree as ET
+
+    cases = [c for c in ET.parse(out_xml).iter("testcase") if c.get("classname", "").startswith("slamsqueeze.findings")]
+    assert len(cases) == 14
+    skipped = {c.get("name") for c in cases if c.find("skipped") is not None}
+    assert {"finding_E3_1", "finding_E3_2", "finding_E4_2"} <= skipped
     assert (results / "findings.md").read_text().startswith("# Paper findings")
