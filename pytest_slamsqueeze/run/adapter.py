@@ -204,5 +204,7 @@ def systems_main(argv: list[str]) -> int:
         print(f"  runner: {' '.join(runner) if runner else 'python -m pytest_slamsqueeze.run.runner'}"
               f" ({'C++' if issubclass(cls, NativeAdapter) else 'Python'})")
         print(f"  runtimes: {', '.join(runtimes)}")
+        for sensor, note in sorted(cls.sensor_notes.items()):
+            print(f"  {sensor}: {note}")
         print(f"  status: {'ready' if not missing else 'cannot run here: ' + missing}\n")
     return 0
