@@ -320,3 +320,14 @@ def test_junit_gets_one_testcase_per_finding(pytester, tmp_path, family):
     assert text.count('classname="slamsqueeze.findings.E') == 14
     assert "every E1 cell skipped" in text
     result.assert_outcomes(skipped=1)  # the findings do not change pytest's own counts
+
+
+def test_phase_table_counts_the_saved_trajectory_per_phase():
+    from pytest_slamsqueeze.reporting.report import phase_table
+
+    c = cell("E6", "e6-recovery", failed=True, run_results=[e6_run()])
+    c["run_results"][0]["phases"][2]["saved_poses"] = 240
+    text = phase_table([c])
+    assert "clean: 100% received, 100% posed, 0 in the saved trajectory" in text
+    assert "released: 85% received, 99% posed, 240 in the saved trajectory" in text
+    assert "squeeze: 20% received, 50% posed;" in text  # no count recorded: none shown

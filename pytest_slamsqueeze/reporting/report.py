@@ -49,7 +49,10 @@ def phase_table(cells: list[dict[str, Any]]) -> str | None:
             posed = [p[k].get("posed_pct") for p in phases if len(p) > k and p[k].get("posed_pct") is not None]
             r = f"{min(rec):.0f}-{max(rec):.0f}" if len(set(round(x) for x in rec)) > 1 else (f"{rec[0]:.0f}" if rec else "-")
             q = f"{min(posed):.0f}-{max(posed):.0f}" if len(set(round(x) for x in posed)) > 1 else (f"{posed[0]:.0f}" if posed else "-")
-            parts.append(f"{name}: {r}% received, {q}% posed")
+            saved = [p[k].get("saved_poses") for p in phases if len(p) > k and p[k].get("saved_poses") is not None]
+            kept_here = (f", {min(saved)}-{max(saved)}" if len(set(saved)) > 1 else f", {saved[0]}") if saved else ""
+            parts.append(f"{name}: {r}% received, {q}% posed" + (f"{kept_here} in the saved trajectory" if saved
+                                                                 else ""))
         kept = [f"{r.get('poses')} poses" + (f" ({r.get('failure')})" if r.get("failure") else "") for r in runs]
         rows.append(f"{cell['key']} [{cell.get('labels', {}).get('experiment', '')}]: " + "; ".join(parts)
                     + f" | saved: {', '.join(kept)}")
