@@ -331,3 +331,14 @@ def test_phase_table_counts_the_saved_trajectory_per_phase():
     assert "clean: 100% received, 100% posed, 0 in the saved trajectory" in text
     assert "released: 85% received, 99% posed, 240 in the saved trajectory" in text
     assert "squeeze: 20% received, 50% posed;" in text  # no count recorded: none shown
+
+
+def test_a_busy_host_is_said_above_the_findings(tmp_path):
+    busy = fd.Context(host_cores=2, load_15min=17.5)
+    assert "load average 17.5 on 2 cores" in busy.busy()
+    assert fd.Context(host_cores=2, load_15min=1.2).busy() is None
+    (tmp_path / "cells").mkdir()
+    outcomes = report.write(tmp_path, busy)
+    assert report.render_text(outcomes, busy).splitlines()[1].startswith("caveat: the host was busy")
+    assert "Caveat: the host was busy" in (tmp_path / "findings.md").read_text()
+    assert json.loads((tmp_path / "findings.json").read_text())["caveat"].startswith("the host was busy")

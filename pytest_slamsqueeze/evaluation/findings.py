@@ -90,6 +90,14 @@ class Context:
     missing: dict[str, str] = field(default_factory=dict)  # system -> why it is not installed
     gpu_systems: tuple[str, ...] = ()  # systems that compute on the GPU
     gpu_reason: str = ""  # why there is no GPU
+    load_15min: float | None = None  # the host's load average over the session's last 15 minutes
+
+    def busy(self) -> str | None:
+        """A caveat when the host was busier than its cores: timing findings then measure the contention too."""
+        if self.load_15min is None or not self.host_cores or self.load_15min <= self.host_cores:
+            return None
+        return (f"the host was busy (load average {self.load_15min:.1f} on {self.host_cores} cores over the last "
+                "15 minutes): frame loss, CPU use and tracking failures include other programs' contention")
     skips: dict[str, list[str]] = field(default_factory=dict)  # experiment -> the skip reasons of its points
 
     def to_dict(self) -> dict[str, Any]:

@@ -32,8 +32,10 @@ def counts(outcomes: list[Outcome]) -> str:
             f"{n[UNDECIDABLE]} not decidable here")
 
 
-def render_text(outcomes: list[Outcome]) -> str:
+def render_text(outcomes: list[Outcome], ctx: Context | None = None) -> str:
     lines = [f"Paper findings: {counts(outcomes)}"]
+    if ctx is not None and ctx.busy():
+        lines.append(f"caveat: {ctx.busy()}")
     for o in outcomes:
         lines.append(f"{o.id:<5} {MARK[o.verdict]:<15} {o.title}")
         if o.reason:
@@ -45,8 +47,9 @@ def render_text(outcomes: list[Outcome]) -> str:
     return "\n".join(lines)
 
 
-def render_markdown(outcomes: list[Outcome]) -> str:
-    lines = ["# Paper findings", "", counts(outcomes) + ".", "",
+def render_markdown(outcomes: list[Outcome], ctx: Context | None = None) -> str:
+    caveat = [f"Caveat: {ctx.busy()}.", ""] if ctx is not None and ctx.busy() else []
+    lines = ["# Paper findings", "", counts(outcomes) + ".", "", *caveat,
              "| finding | verdict | statement | measured | paper |", "|---|---|---|---|---|"]
     for o in outcomes:
         measured = "<br>".join(_md(m) for m in ([o.reason] if o.reason else []) + o.measured)
@@ -66,8 +69,8 @@ def write(results_dir: Path, ctx: Context | None = None) -> list[Outcome]:
     if ctx is None:
         ctx = stored_context(results_dir)
     outcomes = evaluate(load_cells(results_dir), ctx)
-    (results_dir / "findings.md").write_text(render_markdown(outcomes))
-    data: dict[str, Any] = {"context": ctx.to_dict(), "summary": counts(outcomes),
+    (results_dir / "findings.md").write_text(render_markdown(outcomes, ctx))
+    data: dict[str, Any] = {"context": ctx.to_dict(), "summary": counts(outcomes), "caveat": ctx.busy(),
                             "findings": [o.to_dict() for o in outcomes]}
     (results_dir / "findings.json").write_text(json.dumps(data, indent=2, sort_keys=True))
     return outcomes

@@ -103,7 +103,7 @@ def report_main(argv: list[str]) -> int:
     from pytest_slamsqueeze.reporting import findings
 
     outcomes = findings.write(args.results_dir)  # with the host context the session stored
-    print(findings.render_text(outcomes) + "\n")
+    print(findings.render_text(outcomes, findings.stored_context(args.results_dir)) + "\n")
     for path in write_all(args.results_dir, args.spread) + [args.results_dir / "findings.md",
                                                             args.results_dir / "findings.json"]:
         print(f"wrote {path}")

@@ -453,7 +453,8 @@ class SqueezeSession:
             return
         from pytest_slamsqueeze.reporting import findings
 
-        self.findings = findings.write(self.results_dir, self.findings_context())
+        self.findings_ctx = self.findings_context()
+        self.findings = findings.write(self.results_dir, self.findings_ctx)
         junit.add_findings(config, self.findings)
 
     def findings_context(self) -> Any:
@@ -482,7 +483,7 @@ class SqueezeSession:
                                                                        str(data.get("system"))) else data["reason"])
         gpu = self.host().gpu_support()
         return Context(host_cores=available_cores(), gpu=gpu.available, gpu_reason=gpu.reason, missing=missing,
-                       gpu_systems=tuple(gpu_systems), skips=skips)
+                       gpu_systems=tuple(gpu_systems), skips=skips, load_15min=os.getloadavg()[2])
 
     def report_header(self) -> list[str]:
         datasets = ", ".join(f"{k}:{p}" for k, p in self.datasets())
@@ -524,7 +525,7 @@ class SqueezeSession:
         from pytest_slamsqueeze.reporting import findings
 
         tr.section("slamsqueeze findings (the paper's, on this session's cells)")
-        tr.write_line(findings.render_text(self.findings))
+        tr.write_line(findings.render_text(self.findings, getattr(self, "findings_ctx", None)))
         tr.write_line(f"findings: {self.results_dir / 'findings.md'} (criteria there and in findings.json)")
 
     def _summarise_comparisons(self, tr: Any) -> None:
