@@ -68,6 +68,10 @@ class OpenVins(NativeAdapter):
         assert calib.imu is not None  # write_settings refused a calibration without one
         return {
             "config": str(config),
+            # the folders the runner reads (a container runtime mounts the paths named here):
+            # the two kalibr files beside the config, and libov_msckf_lib, which the runner links
+            "settings_dir": str(config.parent),
+            "library_dir": str(build_mod.LIBRARY.install_dir(cache_dir)),
             "T_BI": calib.imu.T_BS,
             "initialisation": f"{'dynamic' if dynamic else 'static'} ({why})",
         }
