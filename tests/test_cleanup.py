@@ -43,16 +43,15 @@ def runners(results: Path) -> list[psutil.Process]:
     return found
 
 
-def start_session(tmp_path: Path, shared_data: Path) -> tuple[subprocess.Popen, Path]:
+def start_session(tmp_path: Path, data) -> tuple[subprocess.Popen, Path]:
     try:
         cgroups.detect()
     except cgroups.CgroupUnavailable as exc:
         pytest.skip(f"cgroups unavailable: {exc}")
     (tmp_path / "test_long.py").write_text(textwrap.dedent(TEST_FILE))
     results = tmp_path / "results"
-    tum = shared_data / "tum" / "rgbd_dataset_freiburg1_rpy"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "pytest", str(tmp_path / "test_long.py"), f"--squeeze-dataset=tum:{tum}",
+        [sys.executable, "-m", "pytest", str(tmp_path / "test_long.py"), f"--squeeze-dataset={data.arg}", "--squeeze-rate=5",  # slow camera: the run outlasts the test
          f"--squeeze-results={results}", "-p", "no:cacheprovider", "-q"],
         cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
     )
@@ -69,8 +68,8 @@ def start_session(tmp_path: Path, shared_data: Path) -> tuple[subprocess.Popen, 
     return proc, results
 
 
-def test_ctrl_c_stops_the_runner_and_removes_every_cgroup(tmp_path, shared_data):
-    proc, results = start_session(tmp_path, shared_data)
+def test_ctrl_c_stops_the_runner_and_removes_every_cgroup(tmp_path, e2e_data):
+    proc, results = start_session(tmp_path, e2e_data)
     proc.send_signal(signal.SIGINT)
     out, _ = proc.communicate(timeout=60)
     assert proc.returncode != 0
@@ -79,8 +78,8 @@ def test_ctrl_c_stops_the_runner_and_removes_every_cgroup(tmp_path, shared_data)
     assert "KeyboardInterrupt" in out or "Interrupted" in out
 
 
-def test_after_kill_9_the_next_session_removes_the_leftovers_and_says_so(tmp_path, shared_data):
-    proc, results = start_session(tmp_path, shared_data)
+def test_after_kill_9_the_next_session_removes_the_leftovers_and_says_so(tmp_path, e2e_data):
+    proc, results = start_session(tmp_path, e2e_data)
     proc.kill()
     proc.wait(timeout=10)
     assert runners(results), "the runner should outlive a kill -9 of pytest (it has its own session)"

@@ -1,4 +1,4 @@
-"""The E1 suite end to end on the shared TUM recording: six columns, JUnit properties, the table."""
+"""The E1 suite end to end on the shared TUM recording (or the synthetic e2e sequence): six columns, JUnit properties, the table."""
 
 from __future__ import annotations
 
@@ -14,18 +14,17 @@ PROPS = ("slam.outcome", "slam.frame_loss_pct", "slam.poses", "slam.ate_m", "sla
          "slam.cap_cores")
 
 
-def test_e1_on_tum_writes_properties_and_prints_the_table(pytester, shared_data, tmp_path):
-    tum = shared_data / "tum" / "rgbd_dataset_freiburg1_rpy"
+def test_e1_on_tum_writes_properties_and_prints_the_table(pytester, e2e_data, tmp_path):
     xml = tmp_path / "e1.xml"
     result = pytester.runpytest_subprocess(
-        str(REPO / "suites" / "e1_cpu.py"), "--squeeze-dataset", f"tum:{tum}", "--squeeze-repeats", "1",
+        str(REPO / "suites" / "e1_cpu.py"), "--squeeze-dataset", e2e_data.arg, "--squeeze-repeats", "1",
         "--squeeze-frames", "90", "--squeeze-systems", "orbslam3", f"--junitxml={xml}",
         f"--squeeze-results={tmp_path / 'results'}",
         "-p", "no:cacheprovider", timeout=900,
     )
     result.assert_outcomes(passed=6)
     out = result.stdout.str()
-    assert "E1 on tum:rgbd_dataset_freiburg1_rpy" in out
+    assert f"E1 on {e2e_data.title}" in out
     for column in ("no deadline", "deadline", "4 cores", "2 cores", "1 core", "0.5 cores"):
         assert column in out
     cases = ET.parse(xml).getroot().iter("testcase")
@@ -38,11 +37,11 @@ def test_e1_on_tum_writes_properties_and_prints_the_table(pytester, shared_data,
         assert props["slam.outcome"] in ("succeeded", "failed")
         if props["slam.outcome"] == "failed":
             assert props["slam.failure"]
-    assert set(by_id) == {f"test_e1[orbslam3-rgbd-tum-{c}]" for c in
+    assert set(by_id) == {f"test_e1[{e2e_data.cell(c)}]" for c in
                           ("no-deadline", "deadline", "cpu4", "cpu2", "cpu1", "cpu0.5")}
-    free = by_id["test_e1[orbslam3-rgbd-tum-no-deadline]"]
+    free = by_id[f"test_e1[{e2e_data.cell('no-deadline')}]"]
     assert float(free["slam.frame_loss_pct"]) == 0 and float(free["slam.poses"]) == 90
-    half = by_id["test_e1[orbslam3-rgbd-tum-cpu0.5]"]
+    half = by_id[f"test_e1[{e2e_data.cell('cpu0.5')}]"]
     assert float(half["slam.cpu_mean_cores"]) <= 0.525
     assert float(half["slam.frame_loss_pct"]) > float(free["slam.frame_loss_pct"])
     tables = list((tmp_path / "results" / "tables").glob("E1-*"))

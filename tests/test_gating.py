@@ -19,10 +19,9 @@ def test_gate(slam_run):
 """
 
 
-def test_save_then_compare_fails_the_regressed_cell_only(pytester, shared_data, tmp_path):
+def test_save_then_compare_fails_the_regressed_cell_only(pytester, e2e_data, tmp_path):
     pytester.makepyfile(test_gate=textwrap.dedent(GATE))
-    tum = shared_data / "tum" / "rgbd_dataset_freiburg1_rpy"
-    common = [f"--squeeze-dataset=tum:{tum}", "--squeeze-repeats=1", "--squeeze-frames=90",
+    common = [f"--squeeze-dataset={e2e_data.arg}", "--squeeze-repeats=1", "--squeeze-frames=90",
               f"--squeeze-baselines={tmp_path / 'baselines'}", "-p", "no:cacheprovider", "-rA"]
     saved = pytester.runpytest_subprocess(*common, "--squeeze-save=main", timeout=600)
     saved.assert_outcomes(passed=2)
@@ -31,14 +30,14 @@ def test_save_then_compare_fails_the_regressed_cell_only(pytester, shared_data, 
 
     # the same cells with the camera four times as fast: the capped cell must lose far more frames;
     # the tolerances are wide because ORB-SLAM3 alone varies (one run in ten has 3x the usual ATE)
-    worse = pytester.runpytest_subprocess(*common, "--squeeze-compare=main", "--squeeze-rate=120",
+    worse = pytester.runpytest_subprocess(*common, "--squeeze-compare=main", f"--squeeze-rate={4 * e2e_data.rate_hz:g}",
                                           "--squeeze-tolerance=loss=10,ate=0.1,spe=0.1", timeout=600)
     worse.assert_outcomes(passed=1, failed=1)
     out = worse.stdout.str()
-    assert "FAILED test_gate.py::test_gate[orbslam3-rgbd-tum-cpu1]" in out
-    assert "orbslam3-rgbd-tum-cpu1: regressed against the baseline (" in out
+    assert f"FAILED test_gate.py::test_gate[{e2e_data.cell('cpu1')}]" in out
+    assert f"{e2e_data.cell('cpu1')}: regressed against the baseline (" in out
     assert "loss " in out and "REGRESSED" in out
-    assert "PASSED test_gate.py::test_gate[orbslam3-rgbd-tum-no-deadline]" in out
+    assert f"PASSED test_gate.py::test_gate[{e2e_data.cell('no-deadline')}]" in out
     assert "comparison with baseline 'main'" in out
 
     missing = pytester.runpytest_subprocess(*common, "--squeeze-compare=nosuch", timeout=120)

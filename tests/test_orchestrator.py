@@ -1,8 +1,9 @@
 """Real runs of ORB-SLAM3 through the orchestrator: results, crashes, timeouts, caps, cleanup.
 
-Each run uses the first frames of the shared TUM RGB-D recording, so the
-whole file stays around a minute while every part (runner process, cgroup,
-deadline, telemetry, metrics) is the real one.
+Each run uses the first frames of the shared TUM RGB-D recording (or, without
+it, of the small synthetic stereo sequence: ``e2e_data``), so the whole file
+stays around a minute while every part (runner process, cgroup, deadline,
+telemetry, metrics) is the real one.
 """
 
 from __future__ import annotations
@@ -28,16 +29,17 @@ sys.path.insert(0, str(Path(__file__).parent))
 
 
 @pytest.fixture(scope="module")
-def tum(shared_data):
-    seq = open_dataset("tum", shared_data / "tum" / "rgbd_dataset_freiburg1_rpy")
+def tum(e2e_data):
+    seq = open_dataset(e2e_data.kind, e2e_data.path)
     return seq, seq.select(0, FRAMES)
 
 
 @pytest.fixture(scope="module")
-def options(tum, tmp_path_factory):
+def options(tum, e2e_data, tmp_path_factory):
     seq, frames = tum
     cache = Path(os.environ.get("SLAMSQUEEZE_TEST_CACHE", tmp_path_factory.mktemp("cache")))
-    return load_adapter("orbslam3")().prepare(seq, frames, "rgbd", cache)
+    opts = load_adapter("orbslam3")().prepare(seq, frames, e2e_data.sensor, cache)
+    return dict(opts, _kind=e2e_data.kind, _sensor=e2e_data.sensor)  # the adapter ignores unknown keys
 
 
 @pytest.fixture
@@ -52,11 +54,15 @@ def cg():
     assert not any(os.path.exists(d) for d in dirs), "the session's cgroups were not removed"
 
 
+RATE = {"tum": 30.0, "synthetic": 60.0}  # small synthetic frames are cheap: a faster camera makes them demand a core
+
+
 def spec_for(tmp_path, options, *, caps=None, deadline=True, adapter="", timeout=120.0, name="r"):
+    kind = options["_kind"]
     return RunSpec(
-        run_id=name, system=SystemSpec("orbslam3", "rgbd", adapter=adapter, options=dict(options)),
-        dataset=DatasetSpec("tum", "", count=FRAMES),
-        deadline=DeadlineSpec(enabled=deadline, rate_hz=30.0), out_dir=str(tmp_path / name),
+        run_id=name, system=SystemSpec("orbslam3", options["_sensor"], adapter=adapter, options=dict(options)),
+        dataset=DatasetSpec(kind, "", count=FRAMES),
+        deadline=DeadlineSpec(enabled=deadline, rate_hz=RATE[kind]), out_dir=str(tmp_path / name),
         phases=[Phase(caps=caps or {})], timeout_s=timeout,
         env={"PYTHONPATH": str(Path(__file__).parent)} if adapter else {},
     )
@@ -84,7 +90,7 @@ def test_uncapped_run_tracks_and_keeps_every_file(cg, tum, options, tmp_path):
     for name in ("spec.json", "events.csv", "droplog.csv", "poses_live.txt", "trajectory.txt", "telemetry.csv",
                  "summary.json", "groundtruth.txt", "trajectory_aligned.txt", "runner.log"):
         assert (out / name).is_file(), name
-    assert r.telemetry["slam"]["cpu_mean_cores"] > 0.2
+    assert r.telemetry["slam"]["cpu_mean_cores"] > 0.05  # measured: small frames are cheap, the host is shared
     assert "vocabulary" in r.system_info and r.system_info["vocabulary_source"]
     assert no_runner_left(out)
 
@@ -160,8 +166,9 @@ def test_frame_indexed_phases_change_cpu_use_at_those_frames(cg, tum, options, t
     clock = min(float(e["arrival_s"]) for e in events if e["event"] == "deliver" and e["arrival_s"])
     end = next(float(e["time_s"]) for e in events if e["event"] == "end")
     for p, frame in zip(r.phases[1:], (30, 60)):
-        arrival = clock + frame / 30.0
-        assert abs(p["t"] - arrival) <= 1 / 30.0 + 0.02, f"{p['phase']} began {p['t'] - arrival:+.3f} s off frame {frame}"
+        rate = RATE[spec.dataset.kind]
+        arrival = clock + frame / rate
+        assert abs(p["t"] - arrival) <= 1 / rate + 0.02, f"{p['phase']} began {p['t'] - arrival:+.3f} s off frame {frame}"
     cores = phase_cores(tmp_path / "step" / "telemetry.csv", [start, r.phases[1]["t"], r.phases[2]["t"], end])
     assert cores[1] <= 0.5 * 1.1, f"squeeze phase used {cores[1]:.2f} cores"
     assert cores[0] > 0.7 and cores[2] > 0.7, f"clean/released used {cores[0]:.2f}/{cores[2]:.2f} cores"

@@ -1,4 +1,5 @@
-"""The README's ten-line test, run as a new user would: two caps on the shared TUM copy."""
+"""The README's ten-line test, run as a new user would: two caps on the shared TUM copy (or the synthetic e2e
+sequence, with the example's sensor changed to stereo)."""
 
 from __future__ import annotations
 
@@ -17,17 +18,18 @@ def readme_test() -> str:
     return re.search(r"```python\n(.*?)```", section, re.S).group(1)
 
 
-def test_the_readme_example_runs_two_caps_and_fails_readably_when_too_tight(pytester, shared_data):
+def test_the_readme_example_runs_two_caps_and_fails_readably_when_too_tight(pytester, e2e_data):
     code = readme_test()
     assert len(code.strip().splitlines()) <= 10
+    code = code.replace('sensor="rgbd"', f'sensor="{e2e_data.sensor}"')
     pytester.makepyfile(test_budget=code)
-    tum = f"tum:{shared_data / 'tum' / 'rgbd_dataset_freiburg1_rpy'}"
+    tum = e2e_data.arg
     # 90 frames can never give the 150 poses the example asks for: both cells must fail, readably
     tight = pytester.runpytest_subprocess("test_budget.py", f"--squeeze-dataset={tum}", "--squeeze-frames=90",
                                           "-p", "no:cacheprovider", timeout=600)
     tight.assert_outcomes(failed=2)
     out = tight.stdout.str()
-    for cell in ("orbslam3-rgbd-tum-cpu1", "orbslam3-rgbd-tum-cpu0.5"):
+    for cell in (e2e_data.cell("cpu1"), e2e_data.cell("cpu0.5")):
         assert re.search(rf"{re.escape(cell)}: \d of \d checks failed", out), cell
     assert re.search(r"poses K\s+\d+\s+>= 150\s+FAIL", out)
     assert "caps: cpu 0.5 cores; artifacts: " in out

@@ -83,7 +83,7 @@ def test_download_checks_the_sha1_and_installs_the_vocabulary(tmp_path, archive)
         server.shutdown()
 
 
-def test_adapter_downloads_once_when_asked(tmp_path, archive, monkeypatch, shared_data):
+def test_adapter_downloads_once_when_asked(tmp_path, archive, monkeypatch, e2e_data):
     from pytest_slamsqueeze.datasets import open_dataset
     from pytest_slamsqueeze.systems.orbslam3.adapter import OrbSlam3
 
@@ -94,12 +94,12 @@ def test_adapter_downloads_once_when_asked(tmp_path, archive, monkeypatch, share
     monkeypatch.setenv("SLAMSQUEEZE_ORB_VOCABULARY_URL", f"{base}/ORBvoc.txt.tar.gz")
     monkeypatch.setenv("SLAMSQUEEZE_ORB_VOCABULARY_SHA1", hashlib.sha1(payload).hexdigest())
     try:
-        seq = open_dataset("tum", shared_data / "tum" / "rgbd_dataset_freiburg1_rpy")
-        opts = OrbSlam3().prepare(seq, seq.select(0, 10), "rgbd", tmp_path / "cache")
+        seq = open_dataset(e2e_data.kind, e2e_data.path)
+        opts = OrbSlam3().prepare(seq, seq.select(0, 10), e2e_data.sensor, tmp_path / "cache")
         assert Path(opts["vocabulary"]).read_bytes() == body
         assert opts["vocabulary_source"].startswith("downloaded ORBvoc.txt from http://127.0.0.1:")
         server.shutdown()  # the second time it is cached: no server needed
-        again = OrbSlam3().prepare(seq, seq.select(0, 10), "rgbd", tmp_path / "cache")
+        again = OrbSlam3().prepare(seq, seq.select(0, 10), e2e_data.sensor, tmp_path / "cache")
         assert again["vocabulary_source"].startswith("cached ORBvoc.txt")
     finally:
         server.shutdown()

@@ -16,11 +16,10 @@ REPO = Path(__file__).resolve().parents[1]
 FRAMES = "60"
 
 
-def e1(pytester, shared_data, tmp_path, *extra):
+def e1(pytester, data, tmp_path, *extra):
     xml = tmp_path / "e1.xml"
-    tum = shared_data / "tum" / "rgbd_dataset_freiburg1_rpy"
     result = pytester.runpytest_subprocess(
-        str(REPO / "suites" / "e1_cpu.py"), f"--squeeze-dataset=tum:{tum}", "--squeeze-repeats=1",
+        str(REPO / "suites" / "e1_cpu.py"), f"--squeeze-dataset={data.arg}", "--squeeze-repeats=1",
         f"--squeeze-frames={FRAMES}", "--squeeze-systems=orbslam3", f"--junitxml={xml}",
         f"--squeeze-results={tmp_path / 'results'}",
         "-p", "no:cacheprovider", *extra, timeout=900,
@@ -40,26 +39,26 @@ def run_spans(results: Path) -> list[tuple[float, float, list[int] | None]]:
     return sorted(spans)
 
 
-def test_two_workers_give_the_same_cells_and_never_overlap(pytester, shared_data, tmp_path):
-    serial, serial_props, _ = e1(pytester, shared_data, tmp_path / "serial")
+def test_two_workers_give_the_same_cells_and_never_overlap(pytester, e2e_data, tmp_path):
+    serial, serial_props, _ = e1(pytester, e2e_data, tmp_path / "serial")
     serial.assert_outcomes(passed=6)
-    parallel, parallel_props, results = e1(pytester, shared_data, tmp_path / "parallel", "-n", "2")
+    parallel, parallel_props, results = e1(pytester, e2e_data, tmp_path / "parallel", "-n", "2")
     parallel.assert_outcomes(passed=6)
     assert set(parallel_props) == set(serial_props)
     for test, props in parallel_props.items():
         assert set(props) == set(serial_props[test]), test
-    free = "test_e1[orbslam3-rgbd-tum-no-deadline]"
+    free = f"test_e1[{e2e_data.cell('no-deadline')}]"
     for props in (serial_props, parallel_props):
         assert float(props[free]["slam.frame_loss_pct"]) == 0 and props[free]["slam.poses"] == FRAMES
-    assert "E1 on tum:rgbd_dataset_freiburg1_rpy" in parallel.stdout.str()  # one table from both workers
+    assert f"E1 on {e2e_data.title}" in parallel.stdout.str()  # one table from both workers
     spans = run_spans(results)
     assert len(spans) == 6
     for (a0, a1, _), (b0, b1, _) in zip(spans, spans[1:]):
         assert b0 >= a1, f"two runs overlapped: {a0:.2f}-{a1:.2f} and {b0:.2f}-{b1:.2f}"
 
 
-def test_cpusets_give_each_worker_its_own_cores(pytester, shared_data, tmp_path):
-    result, props, results = e1(pytester, shared_data, tmp_path, "-n", "2", "--squeeze-cpusets")
+def test_cpusets_give_each_worker_its_own_cores(pytester, e2e_data, tmp_path):
+    result, props, results = e1(pytester, e2e_data, tmp_path, "-n", "2", "--squeeze-cpusets")
     result.assert_outcomes(passed=6)
     spans = run_spans(results)
     cpus = {tuple(c) for _, _, c in spans}

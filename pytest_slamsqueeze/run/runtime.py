@@ -22,6 +22,8 @@ from typing import TYPE_CHECKING, Callable, Protocol
 if TYPE_CHECKING:
     from pytest_slamsqueeze.constraints.cgroups import Group
 
+from pytest_slamsqueeze.core.procs import parent_death_signal
+
 
 PYTHON_RUNNER = ("-m", "pytest_slamsqueeze.run.runner")
 
@@ -111,6 +113,6 @@ class LocalRuntime:
         popen = subprocess.Popen(
             runner_argv(spec_path, self.python),
             stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
-            env=full_env, cwd=str(out_dir), preexec_fn=preexec, start_new_session=True,
+            env=full_env, cwd=str(out_dir), preexec_fn=preexec or parent_death_signal(), start_new_session=True,
         )
         return LocalProcess(popen, log)

@@ -45,6 +45,8 @@ from pytest_slamsqueeze.constraints.cgroups.fs import (
     walk_dirs,
 )
 
+from pytest_slamsqueeze.core.procs import parent_death_signal
+
 DEFAULT_ROOT = "/sys/fs/cgroup"
 TREE = "slamsqueeze"
 V1_CONTROLLERS = ("cpu", "cpuacct", "memory", "blkio", "freezer", "pids", "cpuset")
@@ -117,18 +119,24 @@ class Group(ABC):
         for path in self._procs_files:
             self.fs.write(path, str(pid))
 
-    def preexec(self) -> Callable[[], None]:
+    def preexec(self, die_with_parent: bool = True) -> Callable[[], None]:
         """A ``preexec_fn`` that moves the forked child into the group before it execs.
 
         The child then runs its very first instruction of the new program under
         the caps and in the accounting, so no start-up CPU escapes. It only uses
         ``os.open``/``os.write`` on precomputed paths: after ``fork`` in a
-        threaded parent, nothing that takes locks is safe.
+        threaded parent, nothing that takes locks is safe. With
+        ``die_with_parent`` (the default) the child is also armed with
+        ``PR_SET_PDEATHSIG``: after ``kill -9`` of the process that started it,
+        it ends by itself instead of running on as an orphan.
         """
         files = [os.fsencode(p) for p in self._procs_files]
         write_flags = os.O_WRONLY | os.O_CLOEXEC
+        arm = parent_death_signal() if die_with_parent else None
 
         def join() -> None:
+            if arm is not None:
+                arm()
             pid = str(os.getpid()).encode()
             for path in files:
                 fd = os.open(path, write_flags)
