@@ -2,31 +2,15 @@
 
 from __future__ import annotations
 
+import sys
 import textwrap
 from pathlib import Path
 
 import pytest
 
 pytest_plugins = ["pytester"]
-
-
-def fake_tum(root: Path, frames: int = 5) -> Path:
-    """A TUM RGB-D folder with tiny images: enough for collection, options and skips."""
-    import cv2
-    import numpy as np
-
-    (root / "rgb").mkdir(parents=True)
-    (root / "depth").mkdir()
-    stamps = [100.0 + i / 30 for i in range(frames)]
-    for name in ("rgb", "depth"):
-        lines = [f"# {name}", "# timestamp filename"]
-        for t in stamps:
-            lines.append(f"{t:.6f} {name}/{t:.6f}.png")
-            img = np.zeros((4, 6, 3), np.uint8) if name == "rgb" else np.full((4, 6), 5000, np.uint16)
-            cv2.imwrite(str(root / name / f"{t:.6f}.png"), img)
-        (root / f"{name}.txt").write_text("\n".join(lines) + "\n")
-    (root / "groundtruth.txt").write_text("".join(f"{t:.4f} 0 0 0 0 0 0 1\n" for t in stamps))
-    return root
+sys.path.insert(0, str(Path(__file__).parent))
+from fakes import fake_tum  # noqa: E402
 
 
 @pytest.fixture

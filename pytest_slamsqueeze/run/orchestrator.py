@@ -11,6 +11,7 @@ Ctrl-C included, goes through the same ``finally``.
 
 from __future__ import annotations
 
+import os
 import signal
 import time
 from dataclasses import dataclass
@@ -25,6 +26,7 @@ from pytest_slamsqueeze.constraints.cgroups import CgroupError, Group
 from pytest_slamsqueeze.constraints.cgroups import Session as CgroupSession
 from pytest_slamsqueeze.datasets.base import FrameRef, Sequence
 from pytest_slamsqueeze.evaluation.results import RunResult, handoff_jitter_ms, read_events, write_droplog
+from pytest_slamsqueeze.run import verify, watch
 from pytest_slamsqueeze.run.runtime import LocalRuntime, Runtime
 from pytest_slamsqueeze.core.spec import Phase, RunSpec
 from pytest_slamsqueeze.run.telemetry import GpuProbe, ProcessTree, Sampler
@@ -55,6 +57,7 @@ class Progress:
         self.last_delivered = -1
         self.delivered = 0
         self.dropped = 0
+        self.events = 0  # lines read so far: any change is progress
 
     def update(self) -> None:
         try:
@@ -67,6 +70,7 @@ class Progress:
         text = self._partial + chunk
         lines = text.split("\n")
         self._partial = lines.pop()
+        self.events += len(lines)
         for line in lines:
             parts = line.split(",")
             if len(parts) < 5:
@@ -81,6 +85,47 @@ class Progress:
                 self.last_delivered = max(self.last_delivered, int(parts[1]))
                 if parts[3] and self.clock_start is None:
                     self.clock_start = float(parts[3])
+
+
+class WorkloadDied(RuntimeError):
+    """A workload exited while its phase still wanted it: the run did not run under it."""
+
+
+def _check_workloads(workloads: "Workloads | None") -> None:
+    dead = watch.dead_workloads(workloads.active, workloads.paused) if workloads is not None else []
+    if dead:
+        raise WorkloadDied("workload exited early: " + "; ".join(dead))
+
+
+def claim_run_folder(out: Path) -> str | None:
+    """Make ``out`` this runner's own: None when claimed, else why it cannot be.
+
+    The claim is an ``O_EXCL`` file, atomic across processes and xdist workers,
+    so two runners never append to one ``events.csv``.
+    """
+    out.mkdir(parents=True, exist_ok=True)
+    try:
+        fd = os.open(out / ".owner", os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
+    except FileExistsError:
+        try:
+            who = (out / ".owner").read_text().strip()
+        except OSError:
+            who = "?"
+        return f"results folder {out} already belongs to another run ({who})"
+    with os.fdopen(fd, "w") as fh:
+        fh.write(f"pid {os.getpid()}\n")
+    return None
+
+
+def _run_cpu_s(sampler: Sampler | None) -> float:
+    """CPU seconds every sampled group of the run used (the system and its workloads)."""
+    if sampler is None:
+        return 0.0
+    total = 0.0
+    for series in sampler.series.values():
+        if len(series.samples) >= 2:
+            total += series.samples[-1].cpu_s - series.samples[0].cpu_s
+    return total
 
 
 class Workloads:
@@ -166,17 +211,20 @@ class Workloads:
             out[key] = w.info()
         return out
 
-    def close(self) -> None:
+    def close(self) -> list[str]:
+        """Stop every workload and remove every group; what failed is returned, each one named."""
+        errors = []
         for name in list(self.active):
             try:
                 self._stop(name)
-            except Exception:  # keep stopping the others
-                pass
+            except Exception as exc:  # keep stopping the others, but say so
+                errors.append(f"stopping {name}: {type(exc).__name__}: {exc}")
         for name, group in self.groups.items():
             try:
                 group.remove()
-            except CgroupError:
-                pass
+            except (CgroupError, OSError) as exc:
+                errors.append(f"removing the group of {name}: {exc}")
+        return errors
 
 
 class Orchestrator:
@@ -184,30 +232,43 @@ class Orchestrator:
 
     ``on_progress(spec, progress, elapsed_s)``, when set, is called from the poll loop with the
     runner's progress so far (it must return quickly; the surface draws it in the terminal).
+    ``stall_s``: no runner progress for that long fails the run as stalled (None: off);
+    ``quiet``: the quiet-host check's thresholds; ``isolate``: disjoint cores for
+    the harness, the system and the workloads (see ``watch.isolate``).
     """
 
     on_progress: Callable[[RunSpec, Progress, float], None] | None = None
 
     def __init__(self, cgroups: CgroupSession | None, runtime: Runtime | None = None,
-                 poll_s: float = 0.005, cgroup_reason: str | None = None, cpus: list[int] | None = None) -> None:
+                 poll_s: float = 0.005, cgroup_reason: str | None = None, cpus: list[int] | None = None,
+                 stall_s: float | None = watch.DEFAULT_STALL_S, quiet: watch.HostLoad | None = None,
+                 isolate: bool = False) -> None:
         self.cg = cgroups
         self.runtime = runtime or LocalRuntime()
         self.poll_s = poll_s
         self.cgroup_reason = cgroup_reason
         self.cpus = cpus
+        self.stall_s = stall_s
+        self.quiet = quiet or watch.HostLoad()
+        self.isolate = isolate
 
     def execute(self, spec: RunSpec, ctx: RunContext) -> RunResult:
         out = Path(spec.out_dir)
-        out.mkdir(parents=True, exist_ok=True)
-        spec_path = spec.write()
         result = RunResult(run_id=spec.run_id, system=spec.system.name, sensor=spec.system.sensor,
                            dataset=f"{spec.dataset.kind}:{spec.dataset.path}", labels=dict(spec.labels),
                            selected=len(ctx.frames))
+        owner = claim_run_folder(out)
+        if owner is not None:  # another runner writes here: its files are not ours to read or overwrite
+            result.valid, result.invalid_reason = False, owner
+            result.failure, result.outcome = f"invalid run: {owner}", "failed"
+            return result
+        spec_path = spec.write()
         result.caps = dict(spec.phases[0].caps)
+        cpus, system_cpus, workload_cpus = self._cores(spec, result)
         cpu_cap = spec.phases[0].caps.get("cpu")
-        result.cap_binding = {"cpu": binding(cpu_cap, len(self.cpus) if self.cpus else None)} if cpu_cap else {}
-        if self.cpus:
-            result.labels["cpus"] = list(self.cpus)
+        result.cap_binding = {"cpu": binding(cpu_cap, len(system_cpus) if system_cpus else None)} if cpu_cap else {}
+        if cpus:
+            result.labels["cpus"] = list(cpus)
         group: Group | None = None
         capset: CapSet | None = None
         workloads: Workloads | None = None
@@ -215,13 +276,16 @@ class Orchestrator:
         handle = None
         started = time.monotonic()
         timed_out = False
+        stalled: str | None = None
         oom = 0
         transitions: list[dict[str, Any]] = []
+        host = watch.HostLoad(self.quiet.max_cores, self.quiet.max_steal_pct)
+        env = dict(spec.env)
         try:
             if self.cg is not None:
                 group = self.cg.group(f"r-{spec.run_id}")
-                if self.cpus:
-                    pin_cpus(group, self.cpus)
+                if system_cpus:
+                    pin_cpus(group, system_cpus)
                 capset = CapSet(group, disk_path=spec.dataset.path)
             elif any(capkinds.of(p.caps, capkinds.CGROUP) for p in spec.phases):
                 raise CapUnavailable(self.cgroup_reason or "cgroups are not available on this host")
@@ -231,21 +295,24 @@ class Orchestrator:
                               pids=lambda name: self._pids(name, group, workloads), gpu=GpuProbe())
             wctx = WorkloadContext(out_dir=out, dataset_kind=spec.dataset.kind, dataset_path=spec.dataset.path,
                                    first=spec.dataset.first, count=spec.dataset.count)
-            workloads = Workloads(self.cg, spec.run_id, wctx, sampler.add, cpus=self.cpus)
+            workloads = Workloads(self.cg, spec.run_id, wctx, sampler.add, cpus=workload_cpus)
             workloads.apply(spec.phases[0], None)
             if any("disk_read_mbps" in p.caps for p in spec.phases) and not spec.dataset.preload:
                 cached = evict_from_page_cache(ctx.frames)
                 if cached:
                     result.warnings.append(f"{cached / 2**20:.1f} MB of the frames stayed in the page cache "
                                            "despite eviction: those reads escaped the disk cap")
-            env = dict(spec.env)
             if ctx.gpu_env_for is not None:
                 env.update(ctx.gpu_env_for(out))
             handle = self.runtime.start(spec_path, out, env, group.preexec() if group is not None else None,
                                         group=group)
             sampler.add("slam", group if group is not None else ProcessTree(handle.pid))
             sampler.start()
+            host.mark()
             progress = Progress(out / "events.csv")
+            guard = watch.StallGuard(self.stall_s)
+            gpu_checked = False
+            next_watch = 0.0
             phase_index, phase_started = 0, None
             transitions.append({"phase": spec.phases[0].name, "index": 0, "t": None, "frame": 0})
             while handle.poll() is None:
@@ -259,6 +326,16 @@ class Orchestrator:
                 if progress.ready is not None and phase_started is None:
                     phase_started = progress.ready
                     transitions[0]["t"] = progress.ready
+                stalled = guard.check(progress.events, progress.ready is not None, now, progress.last_delivered)
+                if stalled:
+                    break
+                if now >= next_watch:  # a few times a second: cheap, and soon enough to notice
+                    next_watch = now + 0.25
+                    _check_workloads(workloads)
+                    if not gpu_checked and progress.last_delivered >= 0:
+                        gpu_checked = True
+                        verify.gpu_during_run(env, self._pids("slam", group, workloads) or {handle.pid},
+                                              spec.phases[0].caps, result)
                 if phase_started is not None and phase_index + 1 < len(spec.phases):
                     frame = self._phase_over(spec, spec.phases[phase_index], phase_started, progress, now)
                     if frame is not None:
@@ -266,46 +343,103 @@ class Orchestrator:
                         phase_index += 1
                         phase = spec.phases[phase_index]
                         if capset is not None:
-                            capset.set(capkinds.of(phase.caps, capkinds.CGROUP))
+                            capset.set(capkinds.of(phase.caps, capkinds.CGROUP))  # each cap read back
                         workloads.apply(phase, previous)
                         phase_started = time.monotonic()
                         transitions.append({"phase": phase.name, "index": phase_index, "t": phase_started,
                                             "frame": frame, "caps": dict(phase.caps)})
                 time.sleep(self.poll_s)
+            else:
+                _check_workloads(workloads)  # one that died in the last moments still counts
+            if capset is not None:
+                verify.cgroup_caps(capset, capkinds.of(spec.phases[phase_index].caps, capkinds.CGROUP))  # still the last phase's
         except CapNotApplied as exc:
             result.valid, result.invalid_reason = False, f"cap did not take: {exc}"
+        except WorkloadDied as exc:
+            result.valid, result.invalid_reason = False, str(exc)
         except (CapUnavailable, WorkloadError) as exc:
             result.valid, result.invalid_reason = False, str(exc)
         finally:
-            if handle is not None and handle.poll() is None:
-                result.exit_code = handle.terminate()
-            elif handle is not None:
-                result.exit_code = handle.poll()
-            if sampler is not None:
-                sampler.stop()
-                result.telemetry["sampler_overhead_s"] = sampler.overhead_s
-            if workloads is not None:
-                workloads.close()
-                result.telemetry["workload_info"] = workloads.info()
-                result.telemetry["workload_log"] = workloads.log
-            result.labels["runtime"] = self.runtime.name
-            if handle is not None and hasattr(handle, "info"):
-                result.telemetry["runtime"] = handle.info()  # e.g. a container's start-up time
-            if group is not None:
-                try:
-                    # a container's kills are counted in its own group, which is gone by now
-                    oom = max(oom_kills(group), getattr(handle, "oom_kills", 0))
-                    peak = group.memory_peak()  # the kernel's high-water mark, between samples too
-                    if peak is not None:
-                        result.telemetry["memory_peak_kernel_mb"] = peak / 2**20
-                except OSError:
-                    oom = 0
-                group.remove()
+            host.mark()
+            oom = self._tear_down(result, handle, sampler, workloads, group)
             result.wall_s = time.monotonic() - started
-        self._collect(spec, ctx, result, sampler, transitions, timed_out, oom)
-        result.artifacts["summary"] = str(out / "summary.json")
-        result.write(out / "summary.json")
+        try:
+            load, warning = host.result(_run_cpu_s(sampler))
+            if load:
+                result.telemetry["host"] = load
+            if warning:
+                result.warnings.append(warning)
+            try:
+                verify.gpu_after_run(env, _read_json(out / "status.json"), result, out)
+            except CapNotApplied as exc:
+                if result.valid:
+                    result.valid, result.invalid_reason = False, f"cap did not take: {exc}"
+            self._collect(spec, ctx, result, sampler, transitions, timed_out, oom, stalled)
+        except Exception as exc:  # never lose the run: it is recorded as failed, with why
+            result.outcome, result.failure = "failed", f"could not evaluate the run: {type(exc).__name__}: {exc}"
+        finally:
+            result.artifacts["summary"] = str(out / "summary.json")
+            try:
+                result.write(out / "summary.json")
+            except OSError as exc:  # a full disk: the result still reaches pytest, with why the file is missing
+                result.warnings.append(f"summary.json not written: {exc}")
+                result.artifacts.pop("summary", None)
         return result
+
+    def _cores(self, spec: RunSpec, result: RunResult) -> tuple[list[int] | None, list[int] | None, list[int] | None]:
+        """(all cores of the run, the system's, the workloads'); with ``isolate``, disjoint ones."""
+        if not self.isolate:
+            return self.cpus, self.cpus, self.cpus
+        pool = list(self.cpus) if self.cpus else sorted(os.sched_getaffinity(0))
+        plan = watch.isolate(pool, any(p.workloads for p in spec.phases))
+        if not plan.system:
+            result.warnings.append(plan.note)
+            return self.cpus, self.cpus, self.cpus
+        try:
+            os.sched_setaffinity(0, plan.harness)
+        except OSError as exc:
+            result.warnings.append(f"--squeeze-isolate: could not pin the harness to {plan.harness}: {exc}")
+        result.labels["isolation"] = {"harness": plan.harness, "system": plan.system, "workloads": plan.workloads}
+        return pool, plan.system, plan.workloads or plan.system
+
+    def _tear_down(self, result: RunResult, handle: Any, sampler: Sampler | None, workloads: "Workloads | None",
+                   group: Group | None) -> int:
+        """Stop everything in order; every step runs, and what failed is said, never swallowed."""
+        errors: list[str] = []
+
+        def step(what: str, fn: Callable[[], Any]) -> Any:
+            try:
+                return fn()
+            except Exception as exc:
+                errors.append(f"{what}: {type(exc).__name__}: {exc}")
+                return None
+
+        if handle is not None:
+            code = handle.poll()
+            result.exit_code = step("stopping the runner", handle.terminate) if code is None else code
+        result.labels["runtime"] = self.runtime.name
+        if handle is not None and hasattr(handle, "info"):
+            result.telemetry["runtime"] = step("runtime info", handle.info)  # e.g. a container's start-up time
+        if sampler is not None:
+            step("stopping telemetry", sampler.stop)
+            result.telemetry["sampler_overhead_s"] = sampler.overhead_s
+            result.warnings.extend(f"telemetry: {e}" for e in sampler.errors)
+        if workloads is not None:
+            errors.extend(f"workloads: {e}" for e in workloads.close())
+            result.telemetry["workload_info"] = step("workload info", workloads.info) or {}
+            result.telemetry["workload_log"] = workloads.log
+        oom = 0
+        if group is not None:
+            oom = step("reading the OOM counter", lambda: oom_kills(group)) or 0
+            peak = step("reading the memory peak", group.memory_peak)  # the kernel's high-water mark
+            if peak is not None:
+                result.telemetry["memory_peak_kernel_mb"] = peak / 2**20
+            step(f"removing cgroup {group.name}", group.remove)
+        # a container's kills are counted in its own group, which is gone by now: the runtime kept the count
+        seen = getattr(handle, "oom_kills", 0) if handle is not None else 0
+        oom = max(oom, int((step("reading the runtime's OOM counter", seen) if callable(seen) else seen) or 0))
+        result.warnings.extend(f"cleanup: {e}" for e in errors)
+        return oom
 
     @staticmethod
     def _pids(name: str, group: Group | None, workloads: Workloads | None) -> set[int]:
@@ -336,7 +470,7 @@ class Orchestrator:
         return None
 
     def _collect(self, spec: RunSpec, ctx: RunContext, result: RunResult, sampler: Sampler | None,
-                 transitions: list[dict[str, Any]], timed_out: bool, oom: int) -> None:
+                 transitions: list[dict[str, Any]], timed_out: bool, oom: int, stalled: str | None = None) -> None:
         out = Path(spec.out_dir)
         ev = read_events(out / "events.csv")
         stamps = [f.stamp for f in ctx.frames]
@@ -379,7 +513,7 @@ class Orchestrator:
                 slam["mem_peak_mb"] = max(slam.get("mem_peak_mb") or 0.0, kernel_peak)
         result.phases = _phase_stats(spec, transitions, ev, len(stamps), stamps, list(est.stamps))
         result.artifacts = {p.stem if p.suffix != ".png" else p.name: str(p) for p in sorted(out.iterdir()) if p.is_file()}
-        _classify(result, status, timed_out, oom, spec)
+        _classify(result, status, timed_out, oom, spec, stalled)
 
 
 def evict_from_page_cache(frames: list[FrameRef]) -> int:
@@ -401,8 +535,14 @@ def _read_json(path: Path) -> dict[str, Any]:
         return {}
 
 
-def _classify(result: RunResult, status: dict[str, Any], timed_out: bool, oom: int, spec: RunSpec) -> None:
-    """Failed on an execution error, on no poses, or on the system's own tracking-failure indicator."""
+def _classify(result: RunResult, status: dict[str, Any], timed_out: bool, oom: int, spec: RunSpec,
+              stalled: str | None = None) -> None:
+    """Failed on an execution error, on no poses, or on the system's own tracking-failure indicator.
+
+    OOM is what the kernel counted, never guessed from a SIGKILL: anything may
+    send SIGKILL (a user, a watchdog, the runtime), and calling that an OOM
+    kill would blame the memory cap for it.
+    """
     code = result.exit_code
     mem = next((p.caps.get("memory_mb") for p in spec.phases if "memory_mb" in p.caps), None)
     reason: str | None = None
@@ -410,8 +550,13 @@ def _classify(result: RunResult, status: dict[str, Any], timed_out: bool, oom: i
         reason = f"invalid run: {result.invalid_reason}"
     elif timed_out:
         reason = f"timeout after {spec.timeout_s:g} s"
-    elif oom > 0 or (code in (-signal.SIGKILL, 137) and mem is not None):
+    elif stalled:
+        reason = stalled
+    elif oom > 0:
         reason = f"out of memory (cap {mem:g} MB)" if mem is not None else "out of memory"
+    elif code in (-signal.SIGKILL, 137):
+        reason = f"killed by SIGKILL{_where(result, status)}" + (
+            f" (not an OOM kill: the kernel counted none under the {mem:g} MB cap)" if mem is not None else "")
     elif code is not None and code < 0:
         reason = f"killed by {signal.Signals(-code).name}{_where(result, status)}"
     elif code not in (0, None):

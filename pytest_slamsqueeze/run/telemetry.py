@@ -10,6 +10,7 @@ sample harmless. GPU utilisation and memory come from NVML where a GPU exists.
 from __future__ import annotations
 
 import csv
+import errno
 import threading
 import time
 from dataclasses import dataclass, field
@@ -228,6 +229,7 @@ class Sampler:
         self._lock = threading.Lock()
         self._thread = threading.Thread(target=self._loop, name="slamsqueeze-telemetry", daemon=True)
         self.overhead_s = 0.0  # CPU time the sampling thread spent
+        self.errors: list[str] = []  # what went wrong while sampling, once per kind (warnings of the run)
 
     def add(self, name: str, group: Readable) -> None:
         with self._lock:
@@ -250,10 +252,18 @@ class Sampler:
         for name, group in items:
             try:
                 s = read_sample(group, t)
-            except OSError:  # the group was removed between listing and reading
+            except OSError as exc:
+                if exc.errno not in (errno.ENOENT, errno.ENODEV):  # else: removed between listing and reading
+                    self._error(f"reading {name}: {type(exc).__name__}: {exc}")
+                continue
+            except Exception as exc:  # anything else weakens the figures: say so, keep sampling
+                self._error(f"reading {name}: {type(exc).__name__}: {exc}")
                 continue
             if self._gpu is not None and self._pids is not None:
-                s.gpu_util_pct, s.gpu_mem_mb = self._gpu.read(self._pids(name))
+                try:
+                    s.gpu_util_pct, s.gpu_mem_mb = self._gpu.read(self._pids(name))
+                except Exception as exc:
+                    self._error(f"GPU reading of {name}: {type(exc).__name__}: {exc}")
             series = self.series[name]
             prev = series.samples[-1] if series.samples else None
             cores = (s.cpu_s - prev.cpu_s) / (s.t - prev.t) if prev and s.t > prev.t else None
@@ -265,11 +275,19 @@ class Sampler:
                 "" if s.gpu_mem_mb is None else f"{s.gpu_mem_mb:.1f}",
             ])
 
+    def _error(self, text: str) -> None:
+        kind = text.split(":", 2)[:2]
+        if not any(e.split(":", 2)[:2] == kind for e in self.errors):
+            self.errors.append(text)
+
     def _loop(self) -> None:
         cpu0 = time.thread_time()
         next_t = time.monotonic()
         while not self._stop.is_set():
-            self.sample_once()
+            try:
+                self.sample_once()
+            except Exception as exc:  # writing the CSV, a series: the thread must not end silently
+                self._error(f"sampling: {type(exc).__name__}: {exc}")
             next_t += self.interval_s
             delay = next_t - time.monotonic()
             if delay < 0:  # fell behind (a loaded host): skip, do not burst
