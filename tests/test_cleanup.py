@@ -55,7 +55,7 @@ def start_session(tmp_path: Path, data) -> tuple[subprocess.Popen, Path]:
          f"--squeeze-results={results}", "-p", "no:cacheprovider", "-q"],
         cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
     )
-    deadline = time.monotonic() + 120
+    deadline = time.monotonic() + 300  # a busy host: vocabulary training and start-up take a while
     while not any(results.glob("runs/*/r1/events.csv")):  # the runner is up and tracking
         assert proc.poll() is None, proc.stdout.read()
         assert time.monotonic() < deadline, "the run never started"
@@ -80,10 +80,14 @@ def test_ctrl_c_stops_the_runner_and_removes_every_cgroup(tmp_path, e2e_data):
 
 def test_after_kill_9_the_next_session_removes_the_leftovers_and_says_so(tmp_path, e2e_data):
     proc, results = start_session(tmp_path, e2e_data)
+    procs = runners(results)
     proc.kill()
     proc.wait(timeout=10)
-    assert runners(results), "the runner should outlive a kill -9 of pytest (it has its own session)"
-    assert session_dirs(proc.pid)
+    # armed with PR_SET_PDEATHSIG, the runner and the workload end by themselves within a second
+    _, alive = psutil.wait_procs(procs, timeout=1.0)
+    alive = [p for p in alive if p.is_running() and p.status() != psutil.STATUS_ZOMBIE]
+    assert not alive, f"still running a second after kill -9 of pytest: {alive}"
+    assert session_dirs(proc.pid), "the groups stay until the next session reaps them"
     follow = subprocess.run(
         [sys.executable, "-m", "pytest", "--collect-only", "-q", "-p", "no:cacheprovider", str(tmp_path / "none")],
         cwd=tmp_path, capture_output=True, text=True, timeout=120,

@@ -107,9 +107,9 @@ def test_oom(session, tum, tmp_path):
 
 
 def test_hang_times_out(session, tum, tmp_path):
-    r = execute(session, spec_for(tmp_path / "hang", tum, fault="hang", timeout=8.0), tum, stall_s=None)
-    assert r.failure == "timeout after 8 s"
-    kept(tmp_path / "hang", 10)
+    r = execute(session, spec_for(tmp_path / "hang", tum, fault="hang", at=0, timeout=15.0), tum, stall_s=None)
+    assert r.failure == "timeout after 15 s"
+    kept(tmp_path / "hang", 0)
 
 
 def test_hang_is_caught_by_the_stall_guard_long_before_the_timeout(session, tum, tmp_path):

@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 from pytest_slamsqueeze.core import capkinds
+from pytest_slamsqueeze.core.folders import claim_run_folder
 from pytest_slamsqueeze.evaluation import metrics
 from pytest_slamsqueeze.constraints import pagecache
 from pytest_slamsqueeze.constraints.caps import CapNotApplied, CapSet, CapUnavailable, binding, compete_as_tasks, oom_kills, pin_cpus
@@ -95,26 +96,6 @@ def _check_workloads(workloads: "Workloads | None") -> None:
     dead = watch.dead_workloads(workloads.active, workloads.paused) if workloads is not None else []
     if dead:
         raise WorkloadDied("workload exited early: " + "; ".join(dead))
-
-
-def claim_run_folder(out: Path) -> str | None:
-    """Make ``out`` this runner's own: None when claimed, else why it cannot be.
-
-    The claim is an ``O_EXCL`` file, atomic across processes and xdist workers,
-    so two runners never append to one ``events.csv``.
-    """
-    out.mkdir(parents=True, exist_ok=True)
-    try:
-        fd = os.open(out / ".owner", os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
-    except FileExistsError:
-        try:
-            who = (out / ".owner").read_text().strip()
-        except OSError:
-            who = "?"
-        return f"results folder {out} already belongs to another run ({who})"
-    with os.fdopen(fd, "w") as fh:
-        fh.write(f"pid {os.getpid()}\n")
-    return None
 
 
 def _run_cpu_s(sampler: Sampler | None) -> float:

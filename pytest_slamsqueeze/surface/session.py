@@ -21,6 +21,7 @@ import filelock
 import pytest
 
 from pytest_slamsqueeze.core import capkinds
+from pytest_slamsqueeze.core.folders import claim_dir
 from pytest_slamsqueeze.surface import junit, remote
 from pytest_slamsqueeze.surface import options as opts
 from pytest_slamsqueeze.run.adapter import alignment_for, known_systems, load_adapter, missing_for
@@ -64,16 +65,18 @@ class SqueezeSession:
         self.worker_count = int(workerinput.get("workercount", 1)) if workerinput else 1
         self.cache_dir = Path(self.settings["cache"] or _default_cache()).expanduser()
         self.local_results = True  # False: a worker on another host, whose cells travel back over xdist
+        self._claimed_results = False
         if workerinput and "slamsqueeze_results" in workerinput:
             self.results_dir = Path(workerinput["slamsqueeze_results"])
             if workerinput.get("slamsqueeze_host", remote.host_label()) != remote.host_label():
                 self.local_results = False
                 stamp = time.strftime("%Y%m%d-%H%M%S")
-                self.results_dir = (Path.cwd() / ".slamsqueeze" / f"{stamp}-{self.worker_id}").resolve()
-        else:
-            base = self.settings["results"]
-            stamp = time.strftime("%Y%m%d-%H%M%S")
-            self.results_dir = (Path(base) if base else config.rootpath / ".slamsqueeze" / stamp).resolve()
+                self.results_dir = claim_dir(Path.cwd() / ".slamsqueeze", f"{stamp}-{self.worker_id}").resolve()
+        elif self.settings["results"]:
+            self.results_dir = Path(self.settings["results"]).resolve()
+        else:  # two sessions started in one second get <stamp> and <stamp>~2, never one folder
+            self.results_dir = claim_dir(config.rootpath / ".slamsqueeze", time.strftime("%Y%m%d-%H%M%S")).resolve()
+            self._claimed_results = True
         self._sequences: dict[tuple[str, str], DatasetHandle] = {}
         self._cg: Any = None
         self._cg_reason: str | None = None
@@ -306,11 +309,8 @@ class SqueezeSession:
                          max_diff=float(self.setting(point, "t-max-diff")), gpu_env_for=gpu_env)
         runtime = self.runtime(point)
         orch = self.podman_orchestrator() if runtime == "podman" else self.orchestrator()
-        cell_dir = self.results_dir / "runs" / point.id
-        n = 1
-        while cell_dir.exists():  # the same setting again (a search, another experiment): keep both
-            n += 1
-            cell_dir = self.results_dir / "runs" / f"{point.id}~{n}"
+        # the same setting again (a search, another experiment, another xdist worker): keep both, atomically
+        cell_dir = claim_dir(self.results_dir / "runs", point.id)
         runs: list[RunResult] = []
         for k in range(repeats):
             run_id = f"{os.getpid()}-{int(time.time() * 1000) % 10**9}-{k + 1}"
@@ -567,4 +567,7 @@ class SqueezeSession:
         if self._podman_cg is not None:
             self._podman_cg.close()
             self._podman_cg = None
+        if self._claimed_results:  # claimed at start so no other session takes the name; empty: remove
+            with contextlib.suppress(OSError):
+                self.results_dir.rmdir()
 
