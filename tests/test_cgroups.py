@@ -272,12 +272,17 @@ def test_remove_stale_kills_and_removes_dead_sessions(backend: cg.Backend, sessi
 
 
 def test_remove_stale_after_kill_9_of_the_owner(backend: cg.Backend) -> None:
-    """The real thing: an owner killed with SIGKILL leaves its runner running in its groups."""
+    """The real thing: an owner killed with SIGKILL leaves a process running in its groups.
+
+    Runners and workloads die with their owner (PR_SET_PDEATHSIG); what does not (a
+    container, a process that re-parented itself) is what the reaping is for: this one opts out.
+    """
     code = textwrap.dedent("""
         import subprocess, time
         from pytest_slamsqueeze.constraints import cgroups as cg
         s = cg.Session()
-        p = subprocess.Popen(["sleep", "300"], preexec_fn=s.group("slam").preexec(), start_new_session=True)
+        p = subprocess.Popen(["sleep", "300"], preexec_fn=s.group("slam").preexec(die_with_parent=False),
+                             start_new_session=True)
         print(s.id, p.pid, flush=True)
         time.sleep(300)
     """)
@@ -292,6 +297,26 @@ def test_remove_stale_after_kill_9_of_the_owner(backend: cg.Backend) -> None:
     assert any(sid in m and pid in m for m in messages), messages
     assert cg.fs.wait_for(lambda: not alive(int(pid)), 5)
     assert all(not os.path.exists(os.path.join(t, sid)) for t in backend.tree_dirs().values())
+
+
+def test_a_child_dies_with_its_owner_by_default(backend: cg.Backend) -> None:
+    """Before: after kill -9 of the owner its children ran on as orphans until someone reaped them."""
+    code = textwrap.dedent("""
+        import subprocess, time
+        from pytest_slamsqueeze.constraints import cgroups as cg
+        s = cg.Session()
+        p = subprocess.Popen(["sleep", "300"], preexec_fn=s.group("slam").preexec(), start_new_session=True)
+        print(s.id, p.pid, flush=True)
+        time.sleep(300)
+    """)
+    owner = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    sid, pid = owner.stdout.readline().split()  # type: ignore[union-attr]
+    OURS.add(sid)
+    owner.kill()
+    owner.wait()
+    assert cg.fs.wait_for(lambda: not alive(int(pid)), 1.0), "the child outlived its owner by more than 1 s"
+    messages = cg.remove_stale(backend)
+    assert any(sid in m for m in messages), messages
 
 
 def test_cleanup_command(backend: cg.Backend, capsys: pytest.CaptureFixture[str]) -> None:
