@@ -38,6 +38,8 @@ def _write(pytester, body: str, name: str = "test_it.py"):
         (["--squeeze-dataset", "lidar:/tmp"], {}, "--squeeze-dataset"),
         ([], {"SLAMSQUEEZE_REPEATS": "three"}, "env SLAMSQUEEZE_REPEATS"),
         (["--squeeze-tolerance", "ate=-1"], {}, "--squeeze-tolerance"),
+        (["--squeeze-stall-timeout", "-1"], {}, "--squeeze-stall-timeout"),
+        (["--squeeze-quiet-cores", "many"], {}, "--squeeze-quiet-cores"),
     ],
 )
 def test_bad_options_stop_the_session_naming_the_option(pytester, monkeypatch, args, env, needle):

@@ -81,20 +81,34 @@ def tables(cells: list[dict[str, Any]]) -> list[Table]:
         table.rows.setdefault(row, {})[col] = cell
         notes = ["* cap above this host's cores: not binding"] if col.endswith("*") else []
         notes += [f"vocabulary of {row}: {v}" for v in vocabularies(cell)]
+        if not_quiet(cell):
+            notes.append(f"{NOT_QUIET_MARK} the host was not quiet during a run (others used its CPU; see slam.warnings)")
         table.notes += [n for n in notes if n not in table.notes]
     for key, table in by_key.items():
         table.columns = sorted(order[key], key=lambda c: (order[key][c], c))
     return sorted(by_key.values(), key=lambda t: (t.experiment, t.dataset))
 
 
+NOT_QUIET_MARK = "!"
+
+
+def not_quiet(cell: dict[str, Any]) -> bool:
+    """A run of the cell carried the quiet-host warning (``watch.NOT_QUIET``)."""
+    return any(str(w).startswith("host not quiet") for r in cell.get("run_results") or [] for w in r.get("warnings") or [])
+
+
 def entry(cell: dict[str, Any] | None, spread: str = "none") -> str:
-    """The cell's entry; with a spread, recomputed from its runs (``pm``: mean±sd, ``range``: min–max)."""
+    """The cell's entry; with a spread, recomputed from its runs (``pm``: mean±sd, ``range``: min–max).
+
+    ``!`` follows the entry of a cell measured while the host was not quiet.
+    """
     if cell is None:
         return ""
     runs = cell.get("run_results")
+    mark = f" {NOT_QUIET_MARK}" if not_quiet(cell) else ""
     if spread != "none" and runs:
-        return format_entry(runs, (cell.get("labels") or {}).get("note"), spread)
-    return str(cell.get("entry", ""))
+        return format_entry(runs, (cell.get("labels") or {}).get("note"), spread) + mark
+    return str(cell.get("entry", "")) + mark
 
 
 def render_text(table: Table, spread: str = "none") -> str:

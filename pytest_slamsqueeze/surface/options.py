@@ -65,6 +65,13 @@ def _positive_float(s: str) -> float:
     return v
 
 
+def _nonneg_float(s: str) -> float:
+    v = float(s)
+    if not (math.isfinite(v) and v >= 0):
+        raise ValueError("must be a number >= 0")
+    return v
+
+
 def _policy(s: str) -> str:
     if s not in POLICIES:
         raise ValueError(f"must be one of {', '.join(POLICIES)}")
@@ -169,6 +176,12 @@ OPTIONS = [
            "it; images from `slamsqueeze containers build`)", default="local", type=runtime),
     Option("cpusets", "with pytest-xdist: give each worker its own cores instead of serialising runs",
            default=False, type=_bool, flag=True),
+    Option("stall-timeout", "seconds without any frame progress after the system started before a run fails "
+           "as stalled (0: off)", default=120.0, type=_nonneg_float),
+    Option("quiet-cores", "CPU (cores) used on the host outside the run's groups above which a run is marked "
+           "'host not quiet' (! in the tables, slam.warnings)", default=0.25, type=_nonneg_float),
+    Option("isolate", "pin the harness, the system and the workloads to disjoint cores (needs 2 cores, 3 with "
+           "workloads; says so when the host has fewer)", default=False, type=_bool, flag=True),
 ]
 
 

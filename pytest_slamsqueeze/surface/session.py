@@ -178,8 +178,17 @@ class SqueezeSession:
                 self._cg = CgroupSession()
             except (CgroupUnavailable, OSError) as exc:
                 self._cg, self._cg_reason = None, f"cgroups unavailable: {exc}"
-            self._orchestrator = Orchestrator(self._cg, cgroup_reason=self._cg_reason, cpus=self.worker_cpus())
+            self._orchestrator = Orchestrator(self._cg, cgroup_reason=self._cg_reason, cpus=self.worker_cpus(),
+                                              **self._watching())
         return self._orchestrator
+
+    def _watching(self) -> dict[str, Any]:
+        """The orchestrator's watch settings: stall guard, quiet-host threshold, isolation."""
+        from pytest_slamsqueeze.run.watch import HostLoad
+
+        stall = float(self.settings["stall-timeout"])
+        return {"stall_s": stall or None, "quiet": HostLoad(max_cores=float(self.settings["quiet-cores"])),
+                "isolate": bool(self.settings["isolate"])}
 
     def podman_orchestrator(self) -> Orchestrator:
         """Runs in containers: the same orchestrator, a runtime that starts ``podman run`` in the
@@ -199,7 +208,7 @@ class SqueezeSession:
                 session_id, lambda spec: podman.image_for(load_adapter(spec.system.adapter or spec.system.name)),
                 self.cache_dir)
             self._podman = Orchestrator(self._podman_cg, runtime=runtime, cgroup_reason=reason,
-                                        cpus=self.worker_cpus())
+                                        cpus=self.worker_cpus(), **self._watching())
         return self._podman
 
     def runtime(self, point: MatrixPoint) -> str:

@@ -1,0 +1,53 @@
+"""Watching a run: the stall guard, the quiet-host figures, isolation plans, the table mark."""
+
+from __future__ import annotations
+
+import pytest
+
+from pytest_slamsqueeze.reporting.tables import entry, tables
+from pytest_slamsqueeze.run import watch
+
+
+def test_stall_guard_fires_only_after_ready_and_without_progress():
+    g = watch.StallGuard(2.0)
+    assert g.check(0, False, 0.0, -1) is None and g.check(0, False, 100.0, -1) is None  # loading: not a stall
+    assert g.check(1, True, 100.0, -1) is None
+    assert g.check(1, True, 101.9, -1) is None
+    assert g.check(1, True, 102.0, -1) == "stalled: no frame progress for 2 s (before the first frame)"
+    assert g.check(5, True, 103.0, 4) is None
+    assert g.check(5, True, 105.5, 4) == "stalled: no frame progress for 2 s (after frame 4)"
+    assert watch.StallGuard(0).check(1, True, 1e9, 3) is None  # 0: off
+
+
+def test_host_load_counts_others_and_steal():
+    hz = watch._clock_ticks()
+    a = watch.read_cpu_times(f"cpu  {100 * hz} 0 {50 * hz} {1000 * hz} 0 0 0 {10 * hz} 0 0")
+    b = watch.read_cpu_times(f"cpu  {106 * hz} 0 {52 * hz} {1010 * hz} 0 0 0 {12 * hz} 0 0")
+    a.t, b.t, a.harness_s, b.harness_s = 0.0, 10.0, 1.0, 2.0
+    load = watch.host_load(a, b, run_cpu_s=3.0)  # 8 s busy: 3 the run's, 1 the harness's, 4 someone else's
+    assert load["others_cores"] == pytest.approx(0.4) and load["harness_cores"] == pytest.approx(0.1)
+    assert load["steal_pct"] == pytest.approx(100 * 2 / 20)
+    h = watch.HostLoad(max_cores=0.25, max_steal_pct=5)
+    h.first, h.last = a, b
+    _, warning = h.result(3.0)
+    assert warning == ("host not quiet: 0.40 cores used outside the run (threshold 0.25), "
+                       "10.0 % CPU steal (threshold 5 %)")
+    with pytest.raises(ValueError, match="/proc/stat"):
+        watch.read_cpu_times("intr 1 2 3")
+
+
+def test_isolation_plans_are_disjoint_or_say_why_not():
+    plan = watch.isolate([0, 1, 2, 3], has_workloads=True)
+    assert plan.harness == [0] and plan.workloads == [1] and plan.system == [2, 3]
+    assert watch.isolate([0, 1], has_workloads=False).system == [1]
+    short = watch.isolate([0, 1], has_workloads=True)
+    assert not short.system and "this host has 2 usable core(s); 3 are needed" in short.note
+
+
+def test_a_run_on_a_busy_host_is_marked_in_the_table():
+    quiet = {"dataset": "tum:x", "system": "orbslam3", "column": "1 core", "entry": "1/0.01/0.02 [90]", "labels": {"experiment": "E1"},
+             "run_results": [{"warnings": []}]}
+    busy = dict(quiet, column="0.5 cores", run_results=[{"warnings": ["host not quiet: 1.20 cores used outside"]}])
+    assert entry(quiet) == "1/0.01/0.02 [90]" and entry(busy) == "1/0.01/0.02 [90] !"
+    [table] = tables([quiet, busy])
+    assert any(n.startswith("! the host was not quiet") for n in table.notes)
