@@ -39,6 +39,7 @@ def _write(pytester, body: str, name: str = "test_it.py"):
         ([], {"SLAMSQUEEZE_REPEATS": "three"}, "env SLAMSQUEEZE_REPEATS"),
         (["--squeeze-tolerance", "ate=-1"], {}, "--squeeze-tolerance"),
         (["--squeeze-stall-timeout", "-1"], {}, "--squeeze-stall-timeout"),
+        (["--squeeze-save", "../main"], {}, "--squeeze-save"),
         (["--squeeze-quiet-cores", "many"], {}, "--squeeze-quiet-cores"),
     ],
 )
@@ -73,9 +74,25 @@ def test_bad_markers_fail_collection_naming_what_is_wrong(pytester, tum_arg):
         def test_typo(slam_run):
             pass
     """, name="test_typo.py")
+    _write(pytester, """
+        import pytest
+
+        @pytest.mark.squeeze(repeats=0)
+        def test_zero(slam_run):
+            pass
+    """, name="test_overrides.py")
+    _write(pytester, """
+        import pytest
+
+        @pytest.mark.squeeze(policy="drop_middle")
+        def test_policy(slam_run):
+            pass
+    """, name="test_policy.py")
     result = pytester.runpytest_subprocess("--squeeze-dataset", tum_arg, "--collect-only")
     out = result.stdout.str()
     assert result.ret != 0
+    assert "test_overrides.py::test_zero: squeeze marker: repeats=0: must be an integer >= 1" in out
+    assert "test_policy.py::test_policy: squeeze marker: policy='drop_middle'" in out
     assert "test_negative.py::test_negative: cap cpu must be a number > 0 (cores), got -1" in out
     assert "unknown SLAM system 'nosuchslam'" in out
     assert "unknown keyword(s) ['cpus']" in out
@@ -145,3 +162,21 @@ def test_missing_system_and_unsupported_sensor_skip_with_the_reason(pytester, tu
     out = result.stdout.str()
     assert "absent-slam is not installed" in out
     assert "has no stereo images" in out
+
+
+def test_first_frame_past_the_end_fails_before_the_run(pytester, tum_arg, monkeypatch):
+    monkeypatch.setenv("PYTHONPATH", str(Path(__file__).parent))
+    _write(pytester, """
+        import pytest
+
+        @pytest.mark.slam(system="crashing_system:FaultSystem")
+        @pytest.mark.squeeze(repeats=1)
+        def test_far(slam_run):
+            pass
+    """)
+    result = pytester.runpytest_subprocess("--squeeze-dataset", tum_arg, "--squeeze-first-frame", "100000",
+                                           "-p", "no:cacheprovider")
+    result.assert_outcomes(errors=1)  # the slam_run fixture fails: nothing ran
+    out = result.stdout.str()
+    assert "--squeeze-first-frame / first_frame: " in out and "first frame 100000 is outside 0.." in out
+    assert "Traceback" not in out and not list(Path(pytester.path).glob(".slamsqueeze/*/runs/*"))

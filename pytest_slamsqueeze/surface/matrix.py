@@ -122,9 +122,24 @@ def _column(col: Any, load_file: Any, experiment: str | None) -> Scenario:
 
 
 def run_overrides(marker: Any) -> tuple[tuple[str, Any], ...]:
+    """The marker's per-test overrides of the options, each checked as its option is (repeats=0 fails)."""
     if marker is None:
         return ()
-    return tuple((k, marker.kwargs[k]) for k in RUN_OVERRIDES if k in marker.kwargs)
+    from pytest_slamsqueeze.surface.options import OPTIONS
+
+    by_key = {o.name.replace("-", "_"): o for o in OPTIONS}
+    out = []
+    for k in RUN_OVERRIDES:
+        if k not in marker.kwargs:
+            continue
+        value, option = marker.kwargs[k], by_key.get(k)
+        if option is not None and value is not None:
+            try:
+                option.type(str(value))
+            except (ValueError, TypeError) as exc:
+                raise ScenarioError(f"squeeze marker: {k}={value!r}: {exc} (as {option.cli})") from None
+        out.append((k, value))
+    return tuple(out)
 
 
 def sensors_for(system: str, marker_sensors: list[Any], option: list[str] | None, kind: str) -> list[str | None]:
@@ -185,7 +200,10 @@ def build(metafunc: pytest.Metafunc, systems: list[str], datasets: list[tuple[st
     except ScenarioError as exc:
         raise MarkerError(f"{metafunc.definition.nodeid}: {exc}") from None
     experiment = settings[0].experiment if settings and settings[0].experiment else metafunc.module.__name__
-    overrides = run_overrides(squeeze)
+    try:
+        overrides = run_overrides(squeeze)
+    except ScenarioError as exc:
+        raise MarkerError(f"{metafunc.definition.nodeid}: {exc}") from None
     kinds = [kind for kind, _ in chosen_datasets]
     points = []
     for system, dataset in itertools.product(chosen, chosen_datasets):

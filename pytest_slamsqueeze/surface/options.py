@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
@@ -70,6 +71,13 @@ def _nonneg_float(s: str) -> float:
     if not (math.isfinite(v) and v >= 0):
         raise ValueError("must be a number >= 0")
     return v
+
+
+def _baseline_name(s: str) -> str:
+    """A baseline's name becomes a file name: letters, digits, '.', '_', '-', not starting with '.'."""
+    if not re.fullmatch(r"[A-Za-z0-9_][A-Za-z0-9._-]{0,99}", s):
+        raise ValueError("a baseline name is 1-100 letters, digits, '.', '_' or '-' (not starting with '.')")
+    return s
 
 
 def _policy(s: str) -> str:
@@ -161,7 +169,7 @@ OPTIONS = [
     Option("preload", "read every selected frame into memory before the clock starts", default=False,
            type=_bool, flag=True),
     Option("hami-lib", "path of HAMi-core's libvgpu.so for GPU memory/compute caps", default=None),
-    Option("save", "store this session's cells as a baseline under NAME", default=None),
+    Option("save", "store this session's cells as a baseline under NAME", default=None, type=_baseline_name),
     Option("compare", "compare each cell with the stored baseline NAME and fail regressions", default=None),
     Option("baselines", "folder of stored baselines (default: .slamsqueeze/baselines under the rootdir)",
            default=None),

@@ -303,7 +303,10 @@ class SqueezeSession:
         handle = self.dataset(*point.dataset)
         sensor = self.sensor_for(point, handle)
         adapter = load_adapter(point.system)()
-        frames = handle.sequence.select(self.setting(point, "first-frame"), self.setting(point, "frames"))
+        try:
+            frames = handle.sequence.select(self.setting(point, "first-frame"), self.setting(point, "frames"))
+        except DatasetError as exc:  # --squeeze-first-frame past the end: say so before anything runs
+            pytest.fail(f"{point.id}: --squeeze-first-frame / first_frame: {exc}", pytrace=False)
         options = adapter.prepare(handle.sequence, frames, sensor, self.cache_dir)
         repeats = int(self.setting(point, "repeats"))
         deadline = DeadlineSpec(
