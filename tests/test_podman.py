@@ -53,13 +53,16 @@ def test_mounts_name_the_run_folder_writable_and_everything_else_read_only(tmp_p
     spec = RunSpec("r1", SystemSpec("x", "stereo", adapter="podman_systems:Busy",
                                     options={"vocabulary": str(vocab), "inside": str(data / "sub"), "n": 3}),
                    DatasetSpec("synthetic", str(data)), DeadlineSpec(), str(out))
-    volumes, pythonpath = podman.mounts_for(spec, out, tmp_path / "code")
+    extra = tmp_path / "site"
+    extra.mkdir()
+    volumes, pythonpath = podman.mounts_for(spec, out, tmp_path / "code", {"PYTHONPATH": str(extra)})
     assert f"{out}:{out}:rw" in volumes
     assert f"{tmp_path / 'code'}:{podman.CODE_MOUNT}:ro" in volumes
     assert f"{data}:{data}:ro" in volumes and f"{vocab}:{vocab}:ro" in volumes
     assert not any(v.startswith(f"{data / 'sub'}:") for v in volumes), "a path inside a mounted one is not mounted twice"
     assert [v for v in volumes if v.endswith(":rw")] == [f"{out}:{out}:rw"]
     assert str(HERE.resolve()) in pythonpath  # the test adapter's module, imported in the container
+    assert pythonpath[0] == podman.CODE_MOUNT and str(extra) in pythonpath and f"{extra}:{extra}:ro" in volumes
 
 
 def test_staged_code_is_keyed_by_content(tmp_path):

@@ -255,8 +255,10 @@ def stage_code(cache_dir: Path) -> Path:
     return target
 
 
-def mounts_for(spec: RunSpec, out_dir: Path, code: Path) -> tuple[list[str], list[str]]:
-    """``--volume`` arguments and the container's PYTHONPATH for one run."""
+def mounts_for(spec: RunSpec, out_dir: Path, code: Path, env: dict[str, str] | None = None
+               ) -> tuple[list[str], list[str]]:
+    """``--volume`` arguments and the container's PYTHONPATH for one run (the code first, then
+    the adapter's module root, then a PYTHONPATH the spec's environment sets, mounted too)."""
     out = str(Path(out_dir).resolve())
     volumes = [f"{out}:{out}:rw", f"{code}:{CODE_MOUNT}:ro"]
     pythonpath = [CODE_MOUNT]
@@ -265,6 +267,10 @@ def mounts_for(spec: RunSpec, out_dir: Path, code: Path) -> tuple[list[str], lis
     if root:
         wanted.append(root)
         pythonpath.append(root)
+    for entry in (env or {}).get("PYTHONPATH", "").split(":"):
+        if entry.startswith("/") and os.path.isdir(entry) and entry not in pythonpath:
+            wanted.append(entry)
+            pythonpath.append(entry)
     wanted += _paths_in(spec.dataset.path) + _paths_in(spec.system.options)
     wanted += [d for p in _paths_in(list(spec.system.runner)) for d in _install_dirs(p)]
     chosen: list[str] = []
@@ -396,11 +402,11 @@ class PodmanRuntime:
 
     def command(self, spec: RunSpec, spec_path: Path, out_dir: Path, env: dict[str, str],
                 group: Group | None) -> list[str]:
-        volumes, pythonpath = mounts_for(spec, out_dir, self.code)
+        volumes, pythonpath = mounts_for(spec, out_dir, self.code, env)
         name = f"slamsqueeze-{spec.run_id}"
         full_env = {"PYTHONUNBUFFERED": "1", "PYTHONDONTWRITEBYTECODE": "1", "HOME": str(out_dir),
                     "PYTHONPATH": ":".join(pythonpath)}
-        full_env.update(env)
+        full_env.update({k: v for k, v in env.items() if k != "PYTHONPATH"})  # merged into ours above
         cmd = [self.exe, "run", "--rm", "--name", name, "--network", "none", "--read-only",
                "--read-only-tmpfs=false", "--cap-drop", "all", "--security-opt", "no-new-privileges",
                "--label", f"{LABEL_SESSION}={self.session_id}", "--label", f"{LABEL_RUN}={spec.run_id}",
