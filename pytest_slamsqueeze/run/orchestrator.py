@@ -7,12 +7,16 @@ runtime, samples telemetry, applies phase transitions from the runner's
 progress or the clock, and at the end kills whatever is left, removes every
 group and turns the runner's files into a ``RunResult``. Every exit path,
 Ctrl-C included, goes through the same ``finally``.
+
+What it drives lives with its concept: the workloads' lifecycle in
+``constraints.workloads.lifecycle``, the runner's progress, phase ends and
+per-phase statistics in ``run.phases``, and how a failed run failed in
+``run.failures``.
 """
 
 from __future__ import annotations
 
 import os
-import signal
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,17 +26,21 @@ from pytest_slamsqueeze.core import capkinds
 from pytest_slamsqueeze.core.folders import claim_run_folder
 from pytest_slamsqueeze.evaluation import metrics
 from pytest_slamsqueeze.constraints import pagecache
-from pytest_slamsqueeze.constraints.caps import CapNotApplied, CapSet, CapUnavailable, binding, compete_as_tasks, oom_kills, pin_cpus
-from pytest_slamsqueeze.constraints.cgroups import CgroupError, Group
+from pytest_slamsqueeze.constraints.caps import CapNotApplied, CapSet, CapUnavailable, binding, oom_kills, pin_cpus
+from pytest_slamsqueeze.constraints.cgroups import Group
 from pytest_slamsqueeze.constraints.cgroups import Session as CgroupSession
 from pytest_slamsqueeze.datasets.base import FrameRef, Sequence
 from pytest_slamsqueeze.evaluation.results import RunResult, handoff_jitter_ms, read_events, write_droplog
 from pytest_slamsqueeze.run import verify, watch
 from pytest_slamsqueeze.run.runtime import LocalRuntime, Runtime
-from pytest_slamsqueeze.core.spec import Phase, RunSpec
+from pytest_slamsqueeze.core.spec import RunSpec
 from pytest_slamsqueeze.run.telemetry import GpuProbe, ProcessTree, Sampler
-from pytest_slamsqueeze.core.trajectory import Trajectory, quat_wxyz_to_rotation, read_tum, rotation_to_quat_wxyz, write_tum
-from pytest_slamsqueeze.constraints.workloads import Workload, WorkloadContext, WorkloadError, create
+from pytest_slamsqueeze.core.trajectory import (Trajectory, quat_wxyz_to_rotation, read_tum, rotation_to_quat_wxyz,
+                                                write_tum)
+from pytest_slamsqueeze.constraints.workloads import WorkloadContext, WorkloadError
+from pytest_slamsqueeze.run.failures import classify
+from pytest_slamsqueeze.run.phases import Progress, phase_stats, phase_over
+from pytest_slamsqueeze.constraints.workloads.lifecycle import Workloads
 
 
 @dataclass
@@ -46,53 +54,11 @@ class RunContext:
     gpu_env_for: Callable[[Path], dict[str, str]] | None = None  # HAMi-core / torch fallback, per run folder
 
 
-class Progress:
-    """Reads the runner's ``events.csv`` as it grows: clock start and the latest frame handed over."""
-
-    def __init__(self, path: Path) -> None:
-        self.path = path
-        self._offset = 0
-        self._partial = ""
-        self.ready: float | None = None
-        self.clock_start: float | None = None
-        self.last_delivered = -1
-        self.delivered = 0
-        self.dropped = 0
-        self.events = 0  # lines read so far: any change is progress
-
-    def update(self) -> None:
-        try:
-            with open(self.path, encoding="utf-8") as fh:
-                fh.seek(self._offset)
-                chunk = fh.read()
-                self._offset = fh.tell()
-        except FileNotFoundError:
-            return
-        text = self._partial + chunk
-        lines = text.split("\n")
-        self._partial = lines.pop()
-        self.events += len(lines)
-        for line in lines:
-            parts = line.split(",")
-            if len(parts) < 5:
-                continue
-            event = parts[0]
-            if event == "ready":
-                self.ready = float(parts[4])
-            elif event == "drop":
-                self.dropped += 1
-            elif event == "deliver":
-                self.delivered += 1
-                self.last_delivered = max(self.last_delivered, int(parts[1]))
-                if parts[3] and self.clock_start is None:
-                    self.clock_start = float(parts[3])
-
-
 class WorkloadDied(RuntimeError):
     """A workload exited while its phase still wanted it: the run did not run under it."""
 
 
-def _check_workloads(workloads: "Workloads | None") -> None:
+def _check_workloads(workloads: Workloads | None) -> None:
     dead = watch.dead_workloads(workloads.active, workloads.paused) if workloads is not None else []
     if dead:
         raise WorkloadDied("workload exited early: " + "; ".join(dead))
@@ -107,105 +73,6 @@ def _run_cpu_s(sampler: Sampler | None) -> float:
         if len(series.samples) >= 2:
             total += series.samples[-1].cpu_s - series.samples[0].cpu_s
     return total
-
-
-class Workloads:
-    """The run's workloads by name, each in its own cgroup, started/stopped/paused per phase."""
-
-    def __init__(self, cg: CgroupSession | None, run_id: str, ctx: WorkloadContext, sampler_add: Any,
-                 cpus: list[int] | None = None) -> None:
-        self.cg = cg
-        self.cpus = cpus
-        self.run_id = run_id
-        self.ctx = ctx
-        self.active: dict[str, Workload] = {}
-        self.finished: list[Workload] = []
-        self.groups: dict[str, Group] = {}
-        self.paused: set[str] = set()
-        self._sampler_add = sampler_add
-        self.log: list[dict[str, Any]] = []
-
-    @staticmethod
-    def names(phase: Phase) -> dict[str, dict[str, Any]]:
-        counts: dict[str, int] = {}
-        out = {}
-        for w in phase.workloads:
-            counts[w["kind"]] = counts.get(w["kind"], 0) + 1
-            out[w.get("name") or f"{w['kind']}-{counts[w['kind']]}"] = w
-        return out
-
-    def apply(self, phase: Phase, previous: Phase | None) -> None:
-        wanted = self.names(phase)
-        for name in list(self.active):
-            if name in wanted and wanted[name] == self.active[name].spec:
-                if name in self.paused:
-                    self.groups[name].thaw()
-                    self.paused.discard(name)
-                    self.log.append({"t": time.monotonic(), "workload": name, "action": "resume"})
-                continue
-            if name not in wanted and previous is not None and previous.on_exit == "pause" and name in self.groups:
-                if name not in self.paused:
-                    self.groups[name].freeze()
-                    self.paused.add(name)
-                    self.log.append({"t": time.monotonic(), "workload": name, "action": "pause"})
-                continue
-            self._stop(name)
-        for name, spec in wanted.items():
-            if name not in self.active:
-                self._start(name, spec)
-
-    def _start(self, name: str, spec: dict[str, Any]) -> None:
-        if self.cg is None:
-            raise WorkloadError("workloads need cgroups (their own group, apart from the SLAM caps)")
-        group = self.cg.group(f"w-{self.run_id}-{name}")
-        self.groups[name] = group
-        compete_as_tasks(group, int(spec.get("workers", 1)))
-        if self.cpus:
-            pin_cpus(group, self.cpus)
-        workload = create(spec, name, self.ctx)
-        workload.start(group.preexec())
-        self.active[name] = workload
-        self._sampler_add(name, group)
-        self.log.append({"t": time.monotonic(), "workload": name, "action": "start"})
-
-    def _stop(self, name: str) -> None:
-        workload = self.active.pop(name, None)
-        group = self.groups.get(name)
-        if name in self.paused and group is not None:
-            group.thaw()  # a frozen process cannot act on SIGTERM
-            self.paused.discard(name)
-        if workload is not None:
-            workload.stop()
-            self.finished.append(workload)
-            self.log.append({"t": time.monotonic(), "workload": name, "action": "stop"})
-        if group is not None:
-            group.kill_all()
-
-    def info(self) -> dict[str, Any]:
-        """What each workload reported; one stopped and restarted within a run appears as name#2."""
-        out: dict[str, Any] = {}
-        for w in self.finished + list(self.active.values()):
-            key, n = w.name, 1
-            while key in out:
-                n += 1
-                key = f"{w.name}#{n}"
-            out[key] = w.info()
-        return out
-
-    def close(self) -> list[str]:
-        """Stop every workload and remove every group; what failed is returned, each one named."""
-        errors = []
-        for name in list(self.active):
-            try:
-                self._stop(name)
-            except Exception as exc:  # keep stopping the others, but say so
-                errors.append(f"stopping {name}: {type(exc).__name__}: {exc}")
-        for name, group in self.groups.items():
-            try:
-                group.remove()
-            except (CgroupError, OSError) as exc:
-                errors.append(f"removing the group of {name}: {exc}")
-        return errors
 
 
 class Orchestrator:
@@ -318,7 +185,7 @@ class Orchestrator:
                         verify.gpu_during_run(env, self._pids("slam", group, workloads) or {handle.pid},
                                               spec.phases[0].caps, result)
                 if phase_started is not None and phase_index + 1 < len(spec.phases):
-                    frame = self._phase_over(spec, spec.phases[phase_index], phase_started, progress, now)
+                    frame = phase_over(spec, spec.phases[phase_index], phase_started, progress, now)
                     if frame is not None:
                         previous = spec.phases[phase_index]
                         phase_index += 1
@@ -383,7 +250,7 @@ class Orchestrator:
         result.labels["isolation"] = {"harness": plan.harness, "system": plan.system, "workloads": plan.workloads}
         return pool, plan.system, plan.workloads or plan.system
 
-    def _tear_down(self, result: RunResult, handle: Any, sampler: Sampler | None, workloads: "Workloads | None",
+    def _tear_down(self, result: RunResult, handle: Any, sampler: Sampler | None, workloads: Workloads | None,
                    group: Group | None) -> int:
         """Stop everything in order; every step runs, and what failed is said, never swallowed."""
         errors: list[str] = []
@@ -430,26 +297,6 @@ class Orchestrator:
             return set(workloads.groups[name].pids())
         return set()
 
-    @staticmethod
-    def _phase_over(spec: RunSpec, phase: Phase, started: float, progress: Progress, now: float) -> int | None:
-        """The frame index at which ``phase`` ended, or None while it goes on.
-
-        A frame boundary is reached when the runner hands over a frame at or past
-        it, or, with a deadline, when the camera clock passes that frame's arrival
-        (a stalled system does not stretch the squeeze).
-        """
-        if phase.duration_s is not None and now - started >= phase.duration_s:
-            return progress.last_delivered + 1
-        if phase.until_frame is not None:
-            if progress.last_delivered >= phase.until_frame:
-                return phase.until_frame
-            rate = spec.deadline.rate_hz
-            if spec.deadline.enabled and rate and progress.clock_start is not None:
-                arrival = progress.clock_start + (phase.until_frame - spec.deadline.warmup) / rate
-                if now >= arrival:
-                    return phase.until_frame
-        return None
-
     def _collect(self, spec: RunSpec, ctx: RunContext, result: RunResult, sampler: Sampler | None,
                  transitions: list[dict[str, Any]], timed_out: bool, oom: int, stalled: str | None = None) -> None:
         out = Path(spec.out_dir)
@@ -492,9 +339,9 @@ class Orchestrator:
             slam = result.telemetry.get("slam")
             if kernel_peak is not None and slam:
                 slam["mem_peak_mb"] = max(slam.get("mem_peak_mb") or 0.0, kernel_peak)
-        result.phases = _phase_stats(spec, transitions, ev, len(stamps), stamps, list(est.stamps))
+        result.phases = phase_stats(spec, transitions, ev, len(stamps), stamps, list(est.stamps))
         result.artifacts = {p.stem if p.suffix != ".png" else p.name: str(p) for p in sorted(out.iterdir()) if p.is_file()}
-        _classify(result, status, timed_out, oom, spec, stalled)
+        classify(result, status, timed_out, oom, spec, stalled)
 
 
 def evict_from_page_cache(frames: list[FrameRef]) -> int:
@@ -514,91 +361,3 @@ def _read_json(path: Path) -> dict[str, Any]:
         return json.loads(path.read_text())
     except (OSError, ValueError):
         return {}
-
-
-def _classify(result: RunResult, status: dict[str, Any], timed_out: bool, oom: int, spec: RunSpec,
-              stalled: str | None = None) -> None:
-    """Failed on an execution error, on no poses, or on the system's own tracking-failure indicator.
-
-    OOM is what the kernel counted, never guessed from a SIGKILL: anything may
-    send SIGKILL (a user, a watchdog, the runtime), and calling that an OOM
-    kill would blame the memory cap for it.
-    """
-    code = result.exit_code
-    mem = next((p.caps.get("memory_mb") for p in spec.phases if "memory_mb" in p.caps), None)
-    reason: str | None = None
-    if not result.valid:
-        reason = f"invalid run: {result.invalid_reason}"
-    elif timed_out:
-        reason = f"timeout after {spec.timeout_s:g} s"
-    elif stalled:
-        reason = stalled
-    elif oom > 0:
-        reason = f"out of memory (cap {mem:g} MB)" if mem is not None else "out of memory"
-    elif code in (-signal.SIGKILL, 137):
-        reason = f"killed by SIGKILL{_where(result, status)}" + (
-            f" (not an OOM kill: the kernel counted none under the {mem:g} MB cap)" if mem is not None else "")
-    elif code is not None and code < 0:
-        reason = f"killed by {signal.Signals(-code).name}{_where(result, status)}"
-    elif code not in (0, None):
-        err = status.get("error") or _last_log_line(Path(spec.out_dir) / "runner.log")
-        reason = f"exit code {code}{_where(result, status)}" + (f": {err}" if err else "")
-    elif status.get("failure"):
-        reason = str(status["failure"])
-    elif result.poses == 0:
-        save = (status.get("info") or {}).get("save_crash")
-        reason = _no_poses(Path(spec.out_dir), result) + (f" ({save})" if save else "")
-    result.failure = reason
-    result.outcome = "failed" if reason else "succeeded"
-
-
-def _no_poses(out: Path, result: RunResult) -> str:
-    """Say what is missing: the saved trajectory, or any pose at all."""
-    try:
-        with open(out / "poses_live.txt", "rb") as fh:
-            live = sum(1 for line in fh if line.strip())
-    except OSError:
-        live = 0
-    if live:
-        return f"finish() saved no poses to trajectory.txt; {live} live poses"
-    return f"no poses: the system returned no valid pose for any of {result.delivered} delivered frames"
-
-
-def _where(result: RunResult, status: dict[str, Any]) -> str:
-    if result.delivered == 0:
-        return " before the first frame (while the system started)"
-    return f" after {result.delivered} delivered frames"
-
-
-def _last_log_line(path: Path) -> str:
-    """The runner's last words: a system that calls exit() leaves no status file, only its log."""
-    try:
-        lines = [ln.strip() for ln in path.read_text(errors="replace").splitlines() if ln.strip()]
-    except OSError:
-        return ""
-    return lines[-1][:300] if lines else ""
-
-
-def _phase_stats(spec: RunSpec, transitions: list[dict[str, Any]], ev: Any, n: int,
-                 stamps: list[float] | None = None, saved: list[float] | None = None) -> list[dict[str, Any]]:
-    """Per phase: frames in it, the share received, the share of received frames with a (live) pose,
-    and how many poses of the system's saved trajectory fall in it (a map reset deletes saved poses)."""
-    bounds = [t["frame"] for t in transitions] + [n]
-    out = []
-    for k, tr in enumerate(transitions):
-        lo, hi = bounds[k], max(bounds[k], min(bounds[k + 1], n))
-        frames = range(lo, hi)
-        received = [i for i in frames if i in ev.delivered]
-        posed = [i for i in received if ev.done.get(i, {}).get("pose_valid")]
-        out.append({
-            "phase": tr["phase"], "first_frame": lo, "last_frame": hi - 1, "frames": len(frames),
-            "received_pct": 100.0 * len(received) / len(frames) if frames else None,
-            "posed_pct": 100.0 * len(posed) / len(received) if received else None,
-            "t": tr.get("t"), "caps": tr.get("caps", dict(spec.phases[k].caps)),
-        })
-        if stamps is not None and saved is not None and frames:
-            start = stamps[lo] if k else float("-inf")
-            stop = stamps[hi] if hi < n else float("inf")
-            out[-1]["saved_poses"] = sum(1 for t in saved if start <= t < stop)
-    return out
-
