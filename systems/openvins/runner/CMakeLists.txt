@@ -15,7 +15,7 @@ find_library(OV_MSCKF_LIB ov_msckf_lib PATHS "${SLAMSQUEEZE_LIBRARY_PREFIX}/lib"
 find_path(OV_INCLUDE core/VioManager.h PATHS "${SLAMSQUEEZE_LIBRARY_PREFIX}/include/open_vins" NO_DEFAULT_PATH REQUIRED)
 find_path(SS_RUNNER_INCLUDE slamsqueeze_runner.hpp PATHS "${SLAMSQUEEZE_NATIVE_DIR}" NO_DEFAULT_PATH REQUIRED)
 find_package(Eigen3 REQUIRED)
-find_package(OpenCV REQUIRED COMPONENTS core imgcodecs)
+find_package(OpenCV REQUIRED)  # all of it: OpenVINS's inline camera models call cv::fisheye (calib3d)
 find_package(Boost REQUIRED COMPONENTS system filesystem thread date_time)
 find_package(nlohmann_json 3 REQUIRED)
 
