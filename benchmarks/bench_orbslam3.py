@@ -20,6 +20,14 @@ from pytest_slamsqueeze.datasets import open_dataset
 from pytest_slamsqueeze.datasets.synthetic import ensure_rendered
 
 
+def dataset_arg(text: str | None, cache: Path) -> tuple[str, str]:
+    """``KIND:PATH``, or the embedded synthetic sequence (rendered into the cache on first use)."""
+    if text:
+        kind, _, path = text.partition(":")
+        return kind, path
+    return "synthetic", str(ensure_rendered(cache / "synthetic" / "embedded-seed0-500", frames=500, seed=0))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--dataset", default=None, help="KIND:PATH (default: the embedded synthetic sequence)")
@@ -28,10 +36,7 @@ def main() -> None:
     ap.add_argument("--cache", default=str(Path.home() / ".cache" / "slamsqueeze"))
     args = ap.parse_args()
     cache = Path(args.cache)
-    if args.dataset:
-        kind, _, path = args.dataset.partition(":")
-    else:
-        kind, path = "synthetic", str(ensure_rendered(cache / "synthetic" / "embedded-seed0-500", frames=500, seed=0))
+    kind, path = dataset_arg(args.dataset, cache)
     sensor = args.sensor or ("rgbd" if kind == "tum" else "stereo")
     seq = open_dataset(kind, path)
     frames = seq.select(0, args.frames)

@@ -1,0 +1,165 @@
+#!/usr/bin/env python3
+"""Harness overhead: the system's per-frame time under the harness against a bare loop, in one run.
+
+Both feed the same frames of the embedded synthetic sequence (or --dataset)
+to the same system (ORB-SLAM3 stereo, same vocabulary and settings), uncapped,
+with no deadline, each in a fresh process:
+
+- bare:    a loop that reads each frame (``Sequence.load``: the PNG decode) and
+           calls ``track``; per frame, read + track;
+- harness: the orchestrator and the runner as a test runs them (no caps);
+           per frame, ``deliver`` -> ``done`` in events.csv (the same read +
+           track, plus whatever the runner does around them).
+
+They alternate (bare, harness, bare, harness, ...) so drift on a shared
+machine hits both. Printed: mean and median ms per frame of each, the ratios
+harness / bare, and the start-up of each (process start to the system ready
+for its first frame: spawn, imports, adapter start with vocabulary and
+settings load).
+
+usage: python benchmarks/bench_harness.py [--frames N] [--rounds R] [--json OUT]
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+
+def bare(args: list[str]) -> int:
+    """Child process: the bare loop; writes per-frame seconds and its start-up to the given JSON."""
+    spawned, spec_path, out_path = float(args[0]), args[1], args[2]
+    import numpy as np
+
+    from pytest_slamsqueeze.datasets import open_dataset
+    from pytest_slamsqueeze.run.adapter import load_adapter
+
+    spec = json.loads(Path(spec_path).read_text())
+    seq = open_dataset(spec["kind"], spec["path"])
+    frames = seq.select(0, spec["frames"])
+    adapter = load_adapter("orbslam3")()
+    adapter.start(spec["options"], spec["sensor"], seq.calibration())
+    ready = time.monotonic()
+    imu = np.zeros((0, 7))
+    times = []
+    for f in frames:
+        t0 = time.monotonic()
+        images = seq.load(f, spec["sensor"])
+        adapter.track(f, images, imu)
+        times.append(time.monotonic() - t0)
+    with tempfile.TemporaryDirectory() as tmp:
+        adapter.finish(Path(tmp) / "trajectory.txt")
+    Path(out_path).write_text(json.dumps({"startup_s": ready - spawned, "per_frame_s": times}))
+    return 0
+
+
+def run_bare(spec_path: Path, out: Path) -> dict:
+    spawned = time.monotonic()
+    subprocess.run([sys.executable, __file__, "--bare-child", f"{spawned:.9f}", str(spec_path), str(out)],
+                   check=True, cwd=REPO)
+    return json.loads(out.read_text())
+
+
+def run_harness(seq, frames, sensor: str, options: dict, out: Path, idle_poll_s: float = 0.05) -> dict:
+    from pytest_slamsqueeze.core.spec import DatasetSpec, DeadlineSpec, Phase, RunSpec, SystemSpec
+    from pytest_slamsqueeze.evaluation.results import read_events
+    from pytest_slamsqueeze.run.orchestrator import Orchestrator, RunContext
+
+    spec = RunSpec(run_id=out.name, system=SystemSpec("orbslam3", sensor, options=dict(options)),
+                   dataset=DatasetSpec(seq.kind, str(seq.root), count=len(frames)),
+                   deadline=DeadlineSpec(enabled=False, rate_hz=seq.calibration().rate_hz), out_dir=str(out),
+                   phases=[Phase(caps={})], timeout_s=1800.0)
+    spawned = time.monotonic()
+    result = Orchestrator(None, idle_poll_s=idle_poll_s).execute(spec, RunContext(seq, frames))
+    if not result.succeeded:
+        raise SystemExit(f"harness run failed: {result.failure}")
+    ev = read_events(out / "events.csv")
+    times = [ev.done[i]["t"] - ev.delivered[i]["t"] for i in sorted(ev.delivered) if i in ev.done]
+    return {"startup_s": (ev.ready or spawned) - spawned, "per_frame_s": times, "wall_s": result.wall_s}
+
+
+def stats(per_frame: list[float]) -> tuple[float, float]:
+    ms = [1000 * t for t in per_frame]
+    return statistics.fmean(ms), statistics.median(ms)
+
+
+def main() -> int:
+    if len(sys.argv) > 1 and sys.argv[1] == "--bare-child":
+        return bare(sys.argv[2:])
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--dataset", default=None, help="KIND:PATH (default: the embedded synthetic sequence)")
+    ap.add_argument("--sensor", default="stereo")
+    ap.add_argument("--frames", type=int, default=None, help="frames per run (default: all)")
+    ap.add_argument("--rounds", type=int, default=2, help="bare+harness pairs (default: %(default)s)")
+    ap.add_argument("--cache", default=str(Path.home() / ".cache" / "slamsqueeze"))
+    ap.add_argument("--json", type=Path, default=None, help="write the figures here too")
+    ap.add_argument("--old-poll", action="store_true",
+                    help="also run the harness with the orchestrator polling every 5 ms (before the cut)")
+    ap.add_argument("--no-lock", action="store_true",
+                    help="do not wait for the host's run lock (runs of other sessions may then overlap ours)")
+    args = ap.parse_args()
+
+    import filelock
+
+    from bench_orbslam3 import dataset_arg
+
+    from pytest_slamsqueeze.datasets import open_dataset
+    from pytest_slamsqueeze.run.adapter import load_adapter
+
+    cache = Path(args.cache)
+    kind, path = dataset_arg(args.dataset, cache)
+    seq = open_dataset(kind, path)
+    frames = seq.select(0, args.frames)
+    options = load_adapter("orbslam3")().prepare(seq, frames, args.sensor, cache)
+    # "harness-5ms": the orchestrator polling every 5 ms throughout, as before the cut (same run, same load)
+    rows: dict[str, list[dict]] = {"bare": [], "harness": [], "harness-5ms": []}
+    with tempfile.TemporaryDirectory() as tmp:
+        spec_path = Path(tmp) / "bare.json"
+        spec_path.write_text(json.dumps({"kind": kind, "path": str(seq.root), "frames": len(frames),
+                                         "sensor": args.sensor, "options": options}))
+        # the host-wide run lock the sessions take: no run of theirs beside ours
+        lock = contextlib.nullcontext() if args.no_lock else filelock.FileLock(cache / "run.lock")
+        for r in range(args.rounds):
+            with lock:
+                rows["bare"].append(run_bare(spec_path, Path(tmp) / f"bare{r}.json"))
+            with lock:
+                rows["harness"].append(run_harness(seq, frames, args.sensor, options, Path(tmp) / f"harness{r}"))
+            if args.old_poll:
+                with lock:
+                    rows["harness-5ms"].append(run_harness(seq, frames, args.sensor, options,
+                                                           Path(tmp) / f"old{r}", idle_poll_s=0.005))
+            for name in [n for n in rows if rows[n]]:
+                m, md = stats(rows[name][-1]["per_frame_s"])
+                print(f"round {r + 1} {name:<8} mean {m:6.2f} ms  median {md:6.2f} ms  "
+                      f"start-up {rows[name][-1]['startup_s']:.2f} s", flush=True)
+    pooled = {k: [t for row in v for t in row["per_frame_s"]] for k, v in rows.items()}
+    (bm, bmd), (hm, hmd) = stats(pooled["bare"]), stats(pooled["harness"])
+    bs = statistics.fmean(r["startup_s"] for r in rows["bare"])
+    hs = statistics.fmean(r["startup_s"] for r in rows["harness"])
+    print(f"ORB-SLAM3 {args.sensor} on {kind}:{Path(path).name}, {len(frames)} frames x {args.rounds} rounds each")
+    print(f"bare loop   mean {bm:.2f} ms/frame  median {bmd:.2f}  start-up {bs:.2f} s")
+    print(f"harness     mean {hm:.2f} ms/frame  median {hmd:.2f}  start-up {hs:.2f} s")
+    print(f"ratio harness/bare: mean {hm / bm:.3f}  median {hmd / bmd:.3f}  start-up {hs / bs:.3f}")
+    if rows["harness-5ms"]:
+        om, omd = stats(pooled["harness-5ms"])
+        print(f"harness with a 5 ms poll (before the cut): mean {om:.2f} ms/frame  median {omd:.2f}; "
+              f"ratio to bare: mean {om / bm:.3f}  median {omd / bmd:.3f}")
+    if args.json:
+        args.json.write_text(json.dumps({"bare_mean_ms": bm, "bare_median_ms": bmd, "harness_mean_ms": hm,
+                                         "harness_median_ms": hmd, "ratio_mean": hm / bm, "ratio_median": hmd / bmd,
+                                         "bare_startup_s": bs, "harness_startup_s": hs}, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
