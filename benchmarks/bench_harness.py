@@ -70,7 +70,7 @@ def run_bare(spec_path: Path, out: Path) -> dict:
     return json.loads(out.read_text())
 
 
-def run_harness(seq, frames, sensor: str, options: dict, out: Path, idle_poll_s: float = 0.05) -> dict:
+def run_harness(seq, frames, sensor: str, options: dict, out: Path) -> dict:
     from pytest_slamsqueeze.core.spec import DatasetSpec, DeadlineSpec, Phase, RunSpec, SystemSpec
     from pytest_slamsqueeze.evaluation.results import read_events
     from pytest_slamsqueeze.run.orchestrator import Orchestrator, RunContext
@@ -80,7 +80,7 @@ def run_harness(seq, frames, sensor: str, options: dict, out: Path, idle_poll_s:
                    deadline=DeadlineSpec(enabled=False, rate_hz=seq.calibration().rate_hz), out_dir=str(out),
                    phases=[Phase(caps={})], timeout_s=1800.0)
     spawned = time.monotonic()
-    result = Orchestrator(None, idle_poll_s=idle_poll_s).execute(spec, RunContext(seq, frames))
+    result = Orchestrator(None).execute(spec, RunContext(seq, frames))
     if not result.succeeded:
         raise SystemExit(f"harness run failed: {result.failure}")
     ev = read_events(out / "events.csv")
@@ -103,8 +103,6 @@ def main() -> int:
     ap.add_argument("--rounds", type=int, default=2, help="bare+harness pairs (default: %(default)s)")
     ap.add_argument("--cache", default=str(Path.home() / ".cache" / "slamsqueeze"))
     ap.add_argument("--json", type=Path, default=None, help="write the figures here too")
-    ap.add_argument("--old-poll", action="store_true",
-                    help="also run the harness with the orchestrator polling every 5 ms (before the cut)")
     ap.add_argument("--no-lock", action="store_true",
                     help="do not wait for the host's run lock (runs of other sessions may then overlap ours)")
     args = ap.parse_args()
@@ -121,8 +119,7 @@ def main() -> int:
     seq = open_dataset(kind, path)
     frames = seq.select(0, args.frames)
     options = load_adapter("orbslam3")().prepare(seq, frames, args.sensor, cache)
-    # "harness-5ms": the orchestrator polling every 5 ms throughout, as before the cut (same run, same load)
-    rows: dict[str, list[dict]] = {"bare": [], "harness": [], "harness-5ms": []}
+    rows: dict[str, list[dict]] = {"bare": [], "harness": []}
     with tempfile.TemporaryDirectory() as tmp:
         spec_path = Path(tmp) / "bare.json"
         spec_path.write_text(json.dumps({"kind": kind, "path": str(seq.root), "frames": len(frames),
@@ -134,10 +131,6 @@ def main() -> int:
                 rows["bare"].append(run_bare(spec_path, Path(tmp) / f"bare{r}.json"))
             with lock:
                 rows["harness"].append(run_harness(seq, frames, args.sensor, options, Path(tmp) / f"harness{r}"))
-            if args.old_poll:
-                with lock:
-                    rows["harness-5ms"].append(run_harness(seq, frames, args.sensor, options,
-                                                           Path(tmp) / f"old{r}", idle_poll_s=0.005))
             for name in [n for n in rows if rows[n]]:
                 m, md = stats(rows[name][-1]["per_frame_s"])
                 print(f"round {r + 1} {name:<8} mean {m:6.2f} ms  median {md:6.2f} ms  "
@@ -150,10 +143,6 @@ def main() -> int:
     print(f"bare loop   mean {bm:.2f} ms/frame  median {bmd:.2f}  start-up {bs:.2f} s")
     print(f"harness     mean {hm:.2f} ms/frame  median {hmd:.2f}  start-up {hs:.2f} s")
     print(f"ratio harness/bare: mean {hm / bm:.3f}  median {hmd / bmd:.3f}  start-up {hs / bs:.3f}")
-    if rows["harness-5ms"]:
-        om, omd = stats(pooled["harness-5ms"])
-        print(f"harness with a 5 ms poll (before the cut): mean {om:.2f} ms/frame  median {omd:.2f}; "
-              f"ratio to bare: mean {om / bm:.3f}  median {omd / bmd:.3f}")
     if args.json:
         args.json.write_text(json.dumps({"bare_mean_ms": bm, "bare_median_ms": bmd, "harness_mean_ms": hm,
                                          "harness_median_ms": hmd, "ratio_mean": hm / bm, "ratio_median": hmd / bmd,
