@@ -51,3 +51,19 @@ def test_a_run_on_a_busy_host_is_marked_in_the_table():
     assert entry(quiet) == "1/0.01/0.02 [90]" and entry(busy) == "1/0.01/0.02 [90] !"
     [table] = tables([quiet, busy])
     assert any(n.startswith("! the host was not quiet") for n in table.notes)
+
+
+def test_a_gpu_cap_on_a_cpu_only_system_is_not_labelled_as_applied_on_a_gpu_host():
+    """Before: on a host with a GPU a CPU-only system's cell was labelled "hami-core" though nothing limited it."""
+    from types import SimpleNamespace
+
+    from pytest_slamsqueeze.constraints.scenario import inline
+    from pytest_slamsqueeze.surface.host import Host
+
+    host = Host(cg=None, hami_lib=None)
+    host._gpu_support = SimpleNamespace(available=True, reason="")
+    point = SimpleNamespace(system="orbslam3", scenario=inline({"gpu_memory_mb": 4096}, []))
+    cpu_only, gpu_system = SimpleNamespace(uses_gpu=False), SimpleNamespace(uses_gpu=True)
+    assert not host.gpu_applies(point, cpu_only)
+    assert host.gpu_env_for(point, cpu_only) == (None, "not applied: orbslam3 uses no GPU")
+    assert host.gpu_applies(point, gpu_system)

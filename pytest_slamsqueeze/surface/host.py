@@ -56,8 +56,9 @@ class Host:
         return per_phase[0] if per_phase else {}
 
     def gpu_applies(self, point: MatrixPoint, cls: Any) -> bool:
-        """A GPU cap on a system that uses no GPU, on a host without one, caps nothing: it does not apply."""
-        return bool(self.gpu_caps(point)) and (cls.uses_gpu or self.gpu_support().available)
+        """A GPU cap applies only to a system that uses a GPU: on a CPU-only system it caps nothing,
+        even on a host with a GPU (it must not be labelled "hami-core" there)."""
+        return bool(self.gpu_caps(point)) and bool(cls.uses_gpu)
 
     def gpu_reason(self, point: MatrixPoint, cls: Any) -> str | None:
         if not self.gpu_applies(point, cls):
@@ -95,7 +96,7 @@ class Host:
         if not caps:
             return None, None
         if not self.gpu_applies(point, cls):
-            return None, f"not applied: {point.system} uses no GPU and this host has none ({self.gpu_support().reason})"
+            return None, f"not applied: {point.system} uses no GPU"
         from pytest_slamsqueeze.constraints.gpu import hami_env, torch_fallback_env
 
         mode = self.gpu_support().mode(caps, self.hami_lib, torch_fallback=cls.torch_based)
