@@ -16,6 +16,16 @@ endif()
 if(SLAMSQUEEZE_LIBRARY_SOURCE AND EXISTS "${SLAMSQUEEZE_LIBRARY_SOURCE}/cmake")
   list(APPEND CMAKE_MODULE_PATH "${SLAMSQUEEZE_LIBRARY_SOURCE}/cmake")
 endif()
+# okvisConfig.cmake links DBoW2::DBoW2 and opengv but imports neither: DBoW2's installed config
+# only sets variables, and opengv is not a dependency it asks for. Import both targets first.
+find_package(opengv REQUIRED CONFIG)
+if(NOT TARGET DBoW2::DBoW2)
+  find_file(SLAMSQUEEZE_DBOW2_TARGETS DBoW2Targets.cmake PATHS ${CMAKE_PREFIX_PATH} PATH_SUFFIXES lib/cmake/DBoW2
+            NO_DEFAULT_PATH REQUIRED)
+  include(${SLAMSQUEEZE_DBOW2_TARGETS})
+endif()
+# okvisTargets links Boost::filesystem, which its find_dependency(Boost) (no components) does not import
+find_package(Boost REQUIRED COMPONENTS filesystem system)
 find_package(okvis REQUIRED)
 find_package(OpenCV REQUIRED COMPONENTS core imgcodecs)
 find_package(nlohmann_json 3 REQUIRED)
@@ -24,7 +34,10 @@ add_executable(okvis2_runner okvis2_runner.cpp)
 target_include_directories(okvis2_runner PRIVATE ${SLAMSQUEEZE_NATIVE_DIR})
 # -ffp-contract=off: the deadline iterator's arrival arithmetic stays bit-identical to Python's
 target_compile_options(okvis2_runner PRIVATE -ffp-contract=off -Wall -Wno-deprecated-declarations)
-target_link_libraries(okvis2_runner PRIVATE ${OKVIS_LIBRARIES} ${OpenCV_LIBS} nlohmann_json::nlohmann_json)
+# OKVIS_LIBRARIES names targets (okvis::Ceres, ...) that okvisTargets.cmake does not define; link the real ones
+target_link_libraries(okvis2_runner PRIVATE okvis::okvis_multisensor_processing okvis::okvis_frontend okvis::okvis_ceres
+                      okvis::okvis_common okvis::okvis_cv okvis::okvis_time okvis::okvis_timing okvis::okvis_kinematics
+                      okvis::okvis_util ${OpenCV_LIBS} nlohmann_json::nlohmann_json)
 # the installed OKVIS2 libraries are found at run time without LD_LIBRARY_PATH
 set_target_properties(okvis2_runner PROPERTIES BUILD_RPATH "${SLAMSQUEEZE_LIBRARY_PREFIX}/lib"
                       INSTALL_RPATH "${SLAMSQUEEZE_LIBRARY_PREFIX}/lib")
