@@ -94,7 +94,7 @@ def test_okvis2_tracks_the_start_of_the_synthetic_sequence(tmp_path):
     root = ensure_rendered(cache / "synthetic" / "embedded-seed0-500", frames=500, seed=0)
     seq = open_dataset("synthetic", root)
     frames = seq.select(0, 60)
-    options = Okvis2().prepare(seq, frames, "stereo-inertial", tmp_path / "cache")
+    options = Okvis2().prepare(seq, frames, "stereo-inertial", cache)
     spec = RunSpec(run_id="okvis2", system=SystemSpec("okvis2", "stereo-inertial", options=options,
                                                       runner=Okvis2.runner(cache)),
                    dataset=DatasetSpec("synthetic", str(root), count=60), deadline=DeadlineSpec(enabled=False),

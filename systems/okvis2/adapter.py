@@ -78,9 +78,13 @@ class Okvis2(NativeAdapter):
             tmp.write_text(text)
             os.replace(tmp, path)
         assert calib.imu is not None  # settings_text refused a calibration without one
+        resources = LIBRARY.source_dir(cache_dir) / "resources"
+        if not (resources / "small_voc.yml.gz").is_file():  # OKVIS2 throws a bare exception at start without it
+            raise FileNotFoundError(f"OKVIS2's BRISK vocabulary {resources / 'small_voc.yml.gz'} is missing: "
+                                    f"run `slamsqueeze build okvis2 --cache {cache_dir}`")
         return {
             "settings": str(path),
             # the BRISK vocabulary for loop closure ships with the sources
-            "dbow_dir": str(LIBRARY.source_dir(cache_dir) / "resources"),
+            "dbow_dir": str(resources),
             "T_BS_imu": calib.imu.T_BS,
         }
