@@ -30,6 +30,8 @@ def test_e1_on_tum_writes_properties_and_prints_the_table(pytester, e2e_data, tm
     cases = ET.parse(xml).getroot().iter("testcase")
     by_id = {}
     for case in cases:
+        if not case.get("name", "").startswith("test_e1["):  # the findings report adds testcases of its own
+            continue
         props = {p.get("name"): p.get("value") for p in case.iter("property")}
         by_id[case.get("name")] = props
         for name in PROPS:

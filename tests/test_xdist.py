@@ -25,7 +25,8 @@ def e1(pytester, data, tmp_path, *extra):
         "-p", "no:cacheprovider", *extra, timeout=900,
     )
     props = {c.get("name"): {p.get("name"): p.get("value") for p in c.iter("property")}
-             for c in ET.parse(xml).getroot().iter("testcase")}
+             for c in ET.parse(xml).getroot().iter("testcase")
+             if c.get("name", "").startswith("test_e1[")}  # not the findings report's own testcases
     return result, props, tmp_path / "results"
 
 
