@@ -18,7 +18,8 @@ def test_e1_on_tum_writes_properties_and_prints_the_table(pytester, e2e_data, tm
     xml = tmp_path / "e1.xml"
     result = pytester.runpytest_subprocess(
         str(REPO / "suites" / "e1_cpu.py"), "--squeeze-dataset", e2e_data.arg, "--squeeze-repeats", "1",
-        "--squeeze-frames", "90", "--squeeze-systems", "orbslam3", f"--junitxml={xml}",
+        "--squeeze-frames", "90", "--squeeze-systems", "orbslam3", f"--squeeze-sensors={e2e_data.sensor}",
+        f"--junitxml={xml}",
         f"--squeeze-results={tmp_path / 'results'}",
         "-p", "no:cacheprovider", timeout=900,
     )

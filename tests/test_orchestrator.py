@@ -171,7 +171,10 @@ def test_frame_indexed_phases_change_cpu_use_at_those_frames(cg, tum, options, t
         assert abs(p["t"] - arrival) <= 1 / rate + 0.02, f"{p['phase']} began {p['t'] - arrival:+.3f} s off frame {frame}"
     cores = phase_cores(tmp_path / "step" / "telemetry.csv", [start, r.phases[1]["t"], r.phases[2]["t"], end])
     assert cores[1] <= 0.5 * 1.1, f"squeeze phase used {cores[1]:.2f} cores"
-    assert cores[0] > 0.7 and cores[2] > 0.7, f"clean/released used {cores[0]:.2f}/{cores[2]:.2f} cores"
+    # the cap took and was lifted: both free phases use clearly more than the squeeze (TUM ~1.3 cores, the small
+    # synthetic e2e frames ~0.6-0.8; an absolute 0.7 suited only TUM)
+    assert min(cores[0], cores[2]) > 1.2 * cores[1], \
+        f"clean/released used {cores[0]:.2f}/{cores[2]:.2f} cores against {cores[1]:.2f} in the squeeze"
 
 
 def phase_cores(telemetry: Path, bounds: list) -> list[float]:

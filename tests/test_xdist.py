@@ -20,7 +20,8 @@ def e1(pytester, data, tmp_path, *extra):
     xml = tmp_path / "e1.xml"
     result = pytester.runpytest_subprocess(
         str(REPO / "suites" / "e1_cpu.py"), f"--squeeze-dataset={data.arg}", "--squeeze-repeats=1",
-        f"--squeeze-frames={FRAMES}", "--squeeze-systems=orbslam3", f"--junitxml={xml}",
+        f"--squeeze-frames={FRAMES}", "--squeeze-systems=orbslam3", f"--squeeze-sensors={data.sensor}",
+        f"--junitxml={xml}",
         f"--squeeze-results={tmp_path / 'results'}",
         "-p", "no:cacheprovider", *extra, timeout=900,
     )
