@@ -17,7 +17,8 @@ from pytest_slamsqueeze.run.adapter import load_adapter, missing_for
 from pytest_slamsqueeze.run.build import default_cache
 
 pytest_plugins = ["pytester"]
-MISSING = missing_for(load_adapter("openvins"))
+CACHE = default_cache()  # read before pytester moves HOME
+MISSING = missing_for(load_adapter("openvins"), CACHE)
 pytestmark = pytest.mark.skipif(bool(MISSING), reason=f"OpenVINS is not built: {MISSING}")
 
 INNER = '''
@@ -36,11 +37,11 @@ def test_cell(slam_run):
 def _cell(pytester: pytest.Pytester, tmp_path: Path, dataset: str, frames: int) -> dict:
     pytester.makepyfile(test_inner=INNER.format(dataset=dataset, frames=frames))
     # the built system and the rendered sequence are in the user's cache (pytester moves HOME)
-    result = pytester.runpytest_subprocess("-s", "-p", "no:cacheprovider", f"--squeeze-results={tmp_path / 'r'}",
-                                           f"--squeeze-cache={default_cache()}", timeout=600)
+    result = pytester.runpytest_subprocess("-s", "-rs", "-p", "no:cacheprovider", f"--squeeze-results={tmp_path / 'r'}",
+                                           f"--squeeze-cache={CACHE}", timeout=600)
     result.assert_outcomes(passed=1)
-    line = next(line for line in result.outlines if line.startswith("RESULT "))
-    return json.loads(line[len("RESULT "):])
+    line = next(line for line in result.outlines if "RESULT {" in line)  # with -s it follows "test_inner.py "
+    return json.loads(line.split("RESULT ", 1)[1])
 
 
 def test_tracks_the_synthetic_sequence_after_dynamic_initialisation(pytester, tmp_path):
