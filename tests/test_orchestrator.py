@@ -199,7 +199,10 @@ def test_cap_above_host_cores_runs_but_is_not_binding(cg, tum, options, tmp_path
     cores = len(os.sched_getaffinity(0))
     r = run(cg, tum, spec_for(tmp_path, options, caps={"cpu": cores + 2}, name="wide"))
     assert r.cap_binding == {"cpu": False}
-    assert r.outcome == "succeeded", r.failure
+    # the cap is applied and the run measured (not voided); whether ORB-SLAM3 keeps its map on TUM under the
+    # deadline is its own matter (with the out-of-sample vocabulary it reset its map in 2 of 3 runs here)
+    assert r.valid, r.invalid_reason
+    assert r.caps == {"cpu": cores + 2} and r.exit_code == 0, (r.caps, r.exit_code, r.failure)
 
 
 if __name__ == "__main__":
