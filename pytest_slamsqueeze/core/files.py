@@ -8,6 +8,7 @@ writer that died mid-write.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 from pathlib import Path
@@ -25,3 +26,18 @@ def write_text_atomic(path: str | os.PathLike[str], text: str) -> Path:
 def write_json_atomic(path: str | os.PathLike[str], data: Any, *, indent: int = 2, sort_keys: bool = True,
                       default: Callable[[Any], Any] | None = None) -> Path:
     return write_text_atomic(path, json.dumps(data, indent=indent, sort_keys=sort_keys, default=default))
+
+
+def content_file(folder: str | os.PathLike[str], stem: str, text: str, suffix: str) -> Path:
+    """``folder/<stem>-<digest of text><suffix>``, written once: a settings file named by what it says.
+
+    Concurrent writers (xdist workers, sessions) use a temporary name of their own and rename it into place;
+    they write the same bytes, so whichever rename lands last changes nothing.
+    """
+    path = Path(folder) / f"{stem}-{hashlib.sha256(text.encode()).hexdigest()[:12]}{suffix}"
+    if not path.is_file():
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(f".part{os.getpid()}")
+        tmp.write_text(text)
+        os.replace(tmp, path)
+    return path

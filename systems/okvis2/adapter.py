@@ -13,11 +13,10 @@ again whenever its sources change) into the squeeze cache.
 
 from __future__ import annotations
 
-import hashlib
-import os
 from pathlib import Path
 from typing import Any
 
+from pytest_slamsqueeze.core.files import content_file
 from pytest_slamsqueeze.datasets.base import FrameRef, Sequence
 from pytest_slamsqueeze.run import build
 from pytest_slamsqueeze.run.adapter import NativeAdapter
@@ -70,13 +69,7 @@ class Okvis2(NativeAdapter):
     def prepare(self, sequence: Sequence, frames: list[FrameRef], sensor: str, cache_dir: Path) -> dict[str, Any]:
         calib = sequence.calibration()
         text = settings_mod.settings_text(calib, sequence.kind)
-        digest = hashlib.sha256(text.encode()).hexdigest()[:12]
-        path = cache_dir / "okvis2" / "settings" / f"{sequence.kind}-{sensor}-{digest}.yaml"
-        if not path.is_file():
-            path.parent.mkdir(parents=True, exist_ok=True)
-            tmp = path.with_suffix(f".part{os.getpid()}")
-            tmp.write_text(text)
-            os.replace(tmp, path)
+        path = content_file(cache_dir / "okvis2" / "settings", f"{sequence.kind}-{sensor}", text, ".yaml")
         assert calib.imu is not None  # settings_text refused a calibration without one
         resources = LIBRARY.source_dir(cache_dir) / "resources"
         if not (resources / "small_voc.yml.gz").is_file():  # OKVIS2 throws a bare exception at start without it

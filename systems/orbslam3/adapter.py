@@ -14,7 +14,6 @@ poses" instead of a lost run.
 
 from __future__ import annotations
 
-import hashlib
 import os
 import signal
 import time
@@ -24,6 +23,7 @@ from typing import Any
 import filelock
 import numpy as np
 
+from pytest_slamsqueeze.core.files import content_file
 from pytest_slamsqueeze.run.adapter import SystemAdapter, TrackOutput
 from pytest_slamsqueeze.datasets.base import Calibration, FrameRef, Sequence
 from pytest_slamsqueeze.core.trajectory import Trajectory, quat_wxyz_to_rotation, read_tum, rotation_to_quat_wxyz, write_tum
@@ -71,13 +71,7 @@ class OrbSlam3(SystemAdapter):
         vocab, source = self._vocabulary(sequence, cache_dir, frames)
         calib = sequence.calibration()
         text = settings_mod.settings_text(calib, sensor)
-        digest = hashlib.sha256(text.encode()).hexdigest()[:12]
-        settings = cache_dir / "orbslam3" / "settings" / f"{sequence.kind}-{sensor}-{digest}.yaml"
-        if not settings.is_file():
-            settings.parent.mkdir(parents=True, exist_ok=True)
-            tmp = settings.with_suffix(f".part{os.getpid()}")
-            tmp.write_text(text)
-            os.replace(tmp, settings)
+        settings = content_file(cache_dir / "orbslam3" / "settings", f"{sequence.kind}-{sensor}", text, ".yaml")
         cam = calib.cameras.get("cam0") or calib.cameras["rgb"]
         return {
             "vocabulary": str(vocab),
