@@ -31,7 +31,8 @@ def test_the_readme_example_runs_two_caps_and_fails_readably_when_too_tight(pyte
     out = tight.stdout.str()
     for cell in (e2e_data.cell("cpu1"), e2e_data.cell("cpu0.5")):
         assert re.search(rf"{re.escape(cell)}: \d of \d checks failed", out), cell
-    assert re.search(r"poses K\s+\d+\s+>= 150\s+FAIL", out)
+    # a run that failed outright (e.g. ORB-SLAM3 reset its map) has no pose count to show: "n/a"
+    assert re.search(r"poses K\s+(\d+|n/a)\s+>= 150\s+FAIL", out)
     assert "caps: cpu 0.5 cores; artifacts: " in out
     loose = code.replace("max_frame_loss_pct=20, min_poses=150, max_ate_m=0.05", "max_frame_loss_pct=100, must_succeed=False")
     assert loose != code
