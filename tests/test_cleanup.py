@@ -54,6 +54,9 @@ def start_session(tmp_path: Path, data) -> tuple[subprocess.Popen, Path]:
         [sys.executable, "-m", "pytest", str(tmp_path / "test_long.py"), f"--squeeze-dataset={data.arg}", "--squeeze-rate=5",  # slow camera: the run outlasts the test
          f"--squeeze-results={results}", "-p", "no:cacheprovider", "-q"],
         cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        # a background job of a non-interactive shell (nohup, CI wrappers) inherits SIGINT ignored, and Python
+        # then keeps ignoring it: give the session Ctrl-C as a terminal would
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     deadline = time.monotonic() + 300  # a busy host: vocabulary training and start-up take a while
     while not any(results.glob("runs/*/r1/events.csv")):  # the runner is up and tracking
@@ -72,7 +75,7 @@ def test_ctrl_c_stops_the_runner_and_removes_every_cgroup(tmp_path, e2e_data):
     proc, results = start_session(tmp_path, e2e_data)
     proc.send_signal(signal.SIGINT)
     out, _ = proc.communicate(timeout=60)
-    assert proc.returncode != 0
+    assert proc.returncode != 0, out
     assert not runners(results), "a runner survived Ctrl-C"
     assert not session_dirs(proc.pid), f"cgroups survived Ctrl-C: {session_dirs(proc.pid)}"
     assert "KeyboardInterrupt" in out or "Interrupted" in out
