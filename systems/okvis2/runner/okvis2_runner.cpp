@@ -14,7 +14,11 @@
 //
 // Tracking quality per frame is OKVIS2's own (TrackingQuality: Good, Marginal,
 // Lost below 1 % of the image tracked); a run whose tracking is Lost at the end
-// (no recovery) or that never published a state is a tracking failure.
+// (no recovery) or that never published a state is a tracking failure. OKVIS2
+// keeps reporting Good while its estimate runs away (seen under a 1-core cap:
+// ATE 0.9 m, every frame Good), so a state that is non-finite or whose speed
+// exceeds the run option max_speed_mps (default 50, as for OpenVINS) fails the
+// run as diverged; the largest speed seen is in status.json either way.
 #include <glog/logging.h>
 
 #include <okvis/ThreadedSlam.hpp>
@@ -22,10 +26,14 @@
 #include <opencv2/imgcodecs.hpp>
 
 #include <chrono>
+#include <cmath>
 #include <condition_variable>
+#include <cstdio>
 #include <fstream>
+#include <limits>
 #include <map>
 #include <mutex>
+#include <optional>
 #include <sstream>
 
 #include "slamsqueeze_runner.hpp"
@@ -72,6 +80,7 @@ class Okvis2 : public ss::System {
     okvis::ViParametersReader reader(settings_);
     reader.getParameters(parameters_);
     imu_ = &sequence.imu;
+    max_speed_mps_ = spec.options.value("max_speed_mps", 50.0);
     final_csv_ = (ss::fs::path(spec.out_dir) / "okvis2_final_trajectory.csv").string();
     slam_ = std::make_unique<okvis::ThreadedSlam>(parameters_, dbow_dir_);
     slam_->setBlocking(false);  // the runner paces the frames; a blocking push could wait forever
@@ -110,6 +119,7 @@ class Okvis2 : public ss::System {
       return out;
     }
     const okvis::kinematics::Transformation T_WB(last_.T_WS.T() * T_SB_);
+    check_divergence(frame.index);
     out.state = quality_name(last_quality_);
     out.pose_valid = last_quality_ != okvis::TrackingQuality::Lost;
     const Eigen::Vector3d r = T_WB.r();
@@ -122,6 +132,7 @@ class Okvis2 : public ss::System {
 
   std::optional<std::string> failure() override {
     if (!ever_published_) return "never initialised: OKVIS2 published no state";
+    if (diverged_) return diverged_;
     if (last_state_ == "LOST" && !lost_streaks_.empty())
       return "tracking lost at frame " + std::to_string(lost_streaks_.back()) +
              " and not recovered (OKVIS2 reported tracking quality Lost to the end)";
@@ -166,6 +177,8 @@ class Okvis2 : public ss::System {
             {"lost_streaks", lost_streaks_},
             {"recognised_places", recognised_places_},
             {"final_poses", final_poses_},
+            {"max_speed_mps_seen", max_speed_seen_},
+            {"max_speed_mps", max_speed_mps_},
             {"imu_lookahead_s", kImuLookaheadNs / 1e9}};
   }
 
@@ -207,6 +220,25 @@ class Okvis2 : public ss::System {
     cv_.notify_all();
   }
 
+  // The first frame whose state is non-finite or faster than max_speed_mps_ names the divergence.
+  void check_divergence(std::int64_t index) {
+    const Eigen::Vector3d v = last_.v_W;
+    const bool finite = v.allFinite() && last_.T_WS.T().allFinite();
+    const double speed = finite ? v.norm() : std::numeric_limits<double>::infinity();
+    if (finite) max_speed_seen_ = std::max(max_speed_seen_, speed);
+    if (diverged_) return;
+    char buf[160];
+    if (!finite)
+      std::snprintf(buf, sizeof buf, "diverged at frame %lld: OKVIS2's state became non-finite",
+                    static_cast<long long>(index));
+    else if (speed > max_speed_mps_)
+      std::snprintf(buf, sizeof buf, "diverged at frame %lld: OKVIS2's speed estimate %.1f m/s > %.0f m/s",
+                    static_cast<long long>(index), speed, max_speed_mps_);
+    else
+      return;
+    diverged_ = std::string(buf);
+  }
+
   void observe(std::int64_t index, const std::string& state) {
     if (state == "LOST") {
       ++lost_frames_;
@@ -235,6 +267,8 @@ class Okvis2 : public ss::System {
   std::vector<std::int64_t> lost_streaks_;
   std::size_t states_published_ = 0, frames_without_state_ = 0, lost_frames_ = 0, recognised_places_ = 0;
   std::size_t final_poses_ = 0;
+  double max_speed_mps_ = 50.0, max_speed_seen_ = 0.0;
+  std::optional<std::string> diverged_;
 };
 
 int main(int argc, char** argv) {
