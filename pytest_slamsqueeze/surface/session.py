@@ -477,7 +477,7 @@ class SqueezeSession:
         for name in known_systems():
             try:
                 cls = load_adapter(name)
-                why = cls.missing()
+                why = missing_for(cls, self.cache_dir)  # a system built into --squeeze-cache is not missing
             except (ValueError, ImportError, AttributeError, TypeError) as exc:
                 cls, why = None, f"cannot be loaded: {exc}"
             if why:
