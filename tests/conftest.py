@@ -3,11 +3,25 @@
 from __future__ import annotations
 
 import os
+from pathlib import Path
 from typing import Iterator
 
 import pytest
 
 from pytest_slamsqueeze.constraints import cgroups as cg
+
+# The sessions tests start (pytester moves HOME) would each render the embedded sequence and train a vocabulary
+# into a fresh ~/.cache: a minute per session on 2 cores. They share one per-machine cache instead, which holds
+# no built system, so system="installed" still means what a test names. Set SLAMSQUEEZE_CACHE to override.
+SQUEEZE_CACHE = Path(os.environ.get("SLAMSQUEEZE_TEST_CACHE") or Path.home() / ".cache" / "slamsqueeze" / "tests") \
+    / "sessions"
+os.environ.setdefault("SLAMSQUEEZE_CACHE", str(SQUEEZE_CACHE))
+
+
+@pytest.fixture(scope="session")
+def squeeze_cache() -> Path:
+    """The cache every session of the tests uses (renders and vocabularies, kept between runs)."""
+    return Path(os.environ["SLAMSQUEEZE_CACHE"])
 
 
 @pytest.fixture(scope="session")

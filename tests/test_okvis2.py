@@ -6,6 +6,7 @@ test skips with the command that builds it.
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numpy as np
@@ -102,3 +103,13 @@ def test_okvis2_tracks_the_start_of_the_synthetic_sequence(tmp_path):
     result = Orchestrator(None).execute(spec, RunContext(seq, frames))
     assert result.outcome == "succeeded", result.failure
     assert result.poses >= 55 and result.ate_m is not None and result.ate_m < 0.02, (result.poses, result.ate_m)
+    seen = result.system_info["max_speed_mps_seen"]
+    assert 0.05 < seen < 5, seen  # the sequence's camera moves at up to ~0.6 m/s
+
+    # the divergence guard, given a limit the true motion exceeds, fails the run and names the frame and speed
+    options["max_speed_mps"] = seen / 2
+    spec.out_dir, spec.run_id = str(tmp_path / "guard"), "okvis2-guard"
+    guarded = Orchestrator(None).execute(spec, RunContext(seq, frames))
+    assert guarded.outcome == "failed"
+    assert re.fullmatch(r"diverged at frame \d+: OKVIS2's speed estimate [\d.]+ m/s > [\d.]+ m/s", guarded.failure), \
+        guarded.failure

@@ -254,3 +254,36 @@ def test_a_killed_sessions_container_and_groups_are_reaped(ready, synthetic, tmp
     assert any(sid in m for m in messages), messages
     left = [p for p in podman._v1_mount_points() if (Path(p) / "slamsqueeze" / sid).exists()]
     assert left == [], f"the killed session's groups are still in {left}"
+
+
+@pytest.mark.parametrize("name, min_poses", [("okvis2", 55), ("openvins", 20)])
+def test_a_native_system_tracks_in_its_own_image(name, min_poses, ready, session, tmp_path):
+    """OKVIS2 and OpenVINS, host-built, in the images that hold only the libraries they link: 60 frames of the
+    embedded sequence tracked (OpenVINS initialises after its 2 s window), and nothing the runner links missing."""
+    from pytest_slamsqueeze.datasets.synthetic import ensure_rendered
+    from pytest_slamsqueeze.run.build import default_cache
+
+    system = load_adapter(name)
+    cache = default_cache()
+    reason = system.missing(cache) or images.status(name)
+    if reason:
+        pytest.skip(reason)
+    runner = system.runner(cache)
+    build = str(Path(runner[0]).parents[1])
+    ldd = subprocess.run(["podman", "run", "--rm", "--network", "none", "-v", f"{build}:{build}:ro",
+                          podman.image_for(system), "ldd", runner[0]], capture_output=True, text=True, timeout=120)
+    assert ldd.returncode == 0 and "not found" not in ldd.stdout, ldd.stdout + ldd.stderr
+    root = ensure_rendered(cache / "synthetic" / "embedded-seed0-500", frames=500, seed=0)
+    seq = open_dataset("synthetic", root)
+    frames = seq.select(0, 60)
+    options = system().prepare(seq, frames, "stereo-inertial", cache)
+    spec = RunSpec(run_id=f"{os.getpid()}-{name}", system=SystemSpec(name, "stereo-inertial", options=options,
+                                                                     runner=runner),
+                   dataset=DatasetSpec("synthetic", str(root), count=60), deadline=DeadlineSpec(enabled=False),
+                   out_dir=str(tmp_path / name), timeout_s=300.0)
+    runtime = podman.PodmanRuntime(session.id, lambda s: podman.image_for(system), tmp_path / "cache")
+    r = Orchestrator(session, runtime=runtime).execute(spec, RunContext(seq, frames))
+    assert r.outcome == "succeeded", r.failure
+    assert r.labels["runtime"] == "podman" and r.delivered == 60 and r.poses >= min_poses, (r.delivered, r.poses)
+    assert r.ate_m is not None and r.ate_m < 0.05
+    assert containers_of(f"{podman.LABEL_RUN}={os.getpid()}-{name}") == []

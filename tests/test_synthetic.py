@@ -221,7 +221,7 @@ ORB_SCRIPT = textwrap.dedent(
     from pytest_slamsqueeze.systems.orbslam3.vocabulary import train_file
 
     seq, work = open_dataset("synthetic", sys.argv[1]), Path(sys.argv[2])
-    images, where = training_images(seq, seq.frames, work / "cache")  # out of sample, as the adapter does
+    images, where = training_images(seq, seq.frames, Path(sys.argv[3]))  # out of sample, as the adapter does
     vocab = train_file(images, work / "voc.txt")
     print("VOCABULARY " + where)
     settings = write_settings(work / "settings.yaml", seq.calibration(), "stereo")
@@ -253,18 +253,19 @@ def _ate_se3(gt, est) -> float:
     return float(np.sqrt(np.mean(np.sum((aligned - g) ** 2, axis=1))))
 
 
-def test_orbslam3_stereo_tracks_the_rendered_sequence(tmp_path):
+def test_orbslam3_stereo_tracks_the_rendered_sequence(tmp_path, squeeze_cache):
     pytest.importorskip("pyorbslam3", reason="pyorbslam3 is not installed")
     from pytest_slamsqueeze.core.trajectory import read_tum
 
-    root = render(tmp_path / "seq", frames=200, seed=0)
+    # both renders (this one and the vocabulary's other seed) are kept in the tests' cache: ~50 s on 2 cores
+    root = ensure_rendered(squeeze_cache / "synthetic" / "test-seed0-200", frames=200, seed=0)
     from pytest_slamsqueeze.datasets import open_dataset
     from pytest_slamsqueeze.systems.orbslam3.adapter import training_images
 
     seq = open_dataset("synthetic", root)
-    training_images(seq, seq.frames, tmp_path / "cache")  # renders the other seed here, outside the 300 s below
+    training_images(seq, seq.frames, squeeze_cache)  # outside the 300 s below
     # in a subprocess: ORB-SLAM3 kills its whole process on a bad vocabulary or settings file
-    proc = subprocess.run([sys.executable, "-c", ORB_SCRIPT, str(root), str(tmp_path)],
+    proc = subprocess.run([sys.executable, "-c", ORB_SCRIPT, str(root), str(tmp_path), str(squeeze_cache)],
                           capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-2000:] + proc.stdout[-2000:]
     result = json.loads(proc.stdout.split("RESULT ")[-1])
