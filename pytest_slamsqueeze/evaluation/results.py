@@ -179,6 +179,7 @@ class RunResult:
     phases: list[dict[str, Any]] = field(default_factory=list)
     exit_code: int | None = None
     wall_s: float = 0.0
+    startup_s: float | None = None  # run start (before its cgroup) to the system ready for its first frame
     tracking_s: float | None = None
     system_info: dict[str, Any] = field(default_factory=dict)
     artifacts: dict[str, str] = field(default_factory=dict)

@@ -90,7 +90,10 @@ class Orchestrator:
     def __init__(self, cgroups: CgroupSession | None, runtime: Runtime | None = None,
                  poll_s: float = 0.005, cgroup_reason: str | None = None, cpus: list[int] | None = None,
                  stall_s: float | None = watch.DEFAULT_STALL_S, quiet: watch.HostLoad | None = None,
-                 isolate: bool = False) -> None:
+                 isolate: bool = False, idle_poll_s: float = 0.05) -> None:
+        # poll_s while a phase change may come (a frame-indexed change must land on its frame); idle_poll_s
+        # in the last phase, where the loop only watches: at 200 Hz it took CPU from the run on a small host
+        self.idle_poll_s = max(idle_poll_s, poll_s)
         self.cg = cgroups
         self.runtime = runtime or LocalRuntime()
         self.poll_s = poll_s
@@ -122,6 +125,7 @@ class Orchestrator:
         workloads: Workloads | None = None
         sampler: Sampler | None = None
         handle = None
+        progress: Progress | None = None
         started = time.monotonic()
         timed_out = False
         stalled: str | None = None
@@ -196,7 +200,7 @@ class Orchestrator:
                         phase_started = time.monotonic()
                         transitions.append({"phase": phase.name, "index": phase_index, "t": phase_started,
                                             "frame": frame, "caps": dict(phase.caps)})
-                time.sleep(self.poll_s)
+                time.sleep(self.poll_s if phase_index + 1 < len(spec.phases) else self.idle_poll_s)
             else:
                 _check_workloads(workloads)  # one that died in the last moments still counts
             if capset is not None:
@@ -211,6 +215,10 @@ class Orchestrator:
             host.mark()
             oom = self._tear_down(result, handle, sampler, workloads, group)
             result.wall_s = time.monotonic() - started
+            if progress is not None:
+                progress.close()
+                if progress.ready is not None:  # events.csv's clock is the monotonic clock of this host
+                    result.startup_s = progress.ready - started
         try:
             load, warning = host.result(_run_cpu_s(sampler))
             if load:

@@ -13,7 +13,7 @@ class Progress:
 
     def __init__(self, path: Path) -> None:
         self.path = path
-        self._offset = 0
+        self._fh: Any = None  # opened once the runner has made the file, kept open: each poll reads what was added
         self._partial = ""
         self.ready: float | None = None
         self.clock_start: float | None = None
@@ -22,14 +22,18 @@ class Progress:
         self.dropped = 0
         self.events = 0  # lines read so far: any change is progress
 
+    def close(self) -> None:
+        if self._fh is not None:
+            self._fh.close()
+            self._fh = None
+
     def update(self) -> None:
-        try:
-            with open(self.path, encoding="utf-8") as fh:
-                fh.seek(self._offset)
-                chunk = fh.read()
-                self._offset = fh.tell()
-        except FileNotFoundError:
-            return
+        if self._fh is None:
+            try:
+                self._fh = open(self.path, encoding="utf-8")
+            except FileNotFoundError:
+                return
+        chunk = self._fh.read()
         text = self._partial + chunk
         lines = text.split("\n")
         self._partial = lines.pop()
