@@ -17,20 +17,20 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import filelock
 import pytest
 
 from pytest_slamsqueeze.core import capkinds
 from pytest_slamsqueeze.core.folders import claim_dir
-from pytest_slamsqueeze.surface import junit, remote
+from pytest_slamsqueeze.surface import junit, remote, summary
 from pytest_slamsqueeze.surface import options as opts
 from pytest_slamsqueeze.run.adapter import alignment_for, known_systems, load_adapter, missing_for
 from pytest_slamsqueeze.datasets import DatasetError, Sequence, open_dataset
 from pytest_slamsqueeze.surface.fingerprint import fingerprint
 from pytest_slamsqueeze.surface.host import Host
 from pytest_slamsqueeze.surface.progress import LiveProgress
+from pytest_slamsqueeze.surface.executors import Executors, host_lock
 from pytest_slamsqueeze.surface.matrix import MatrixPoint
-from pytest_slamsqueeze.run.orchestrator import Orchestrator, RunContext
+from pytest_slamsqueeze.run.orchestrator import RunContext
 from pytest_slamsqueeze.evaluation.results import Cell, RunResult
 from pytest_slamsqueeze.constraints.scenario import Scenario
 from pytest_slamsqueeze.core.spec import DatasetSpec, DeadlineSpec, RunSpec, SystemSpec
@@ -78,12 +78,7 @@ class SqueezeSession:
             self.results_dir = claim_dir(config.rootpath / ".slamsqueeze", time.strftime("%Y%m%d-%H%M%S")).resolve()
             self._claimed_results = True
         self._sequences: dict[tuple[str, str], DatasetHandle] = {}
-        self._cg: Any = None
-        self._cg_reason: str | None = None
-        self._orchestrator: Orchestrator | None = None
-        self._podman: Orchestrator | None = None  # the podman runtime's, with a cgroup tree of its own
-        self._podman_cg: Any = None
-        self._image_reasons: dict[str, str | None] = {}
+        self.executors = Executors(self.settings, self.cache_dir, self.worker_id, self.worker_count)
         self._host: Host | None = None
         self.cells: list[Cell] = []
         self.findings: list[Any] = []
@@ -160,7 +155,7 @@ class SqueezeSession:
 
         out = self.cache_dir / "synthetic" / "embedded-seed0-500"
         out.parent.mkdir(parents=True, exist_ok=True)
-        with self._file_lock(out.parent / ".render.lock"):
+        with host_lock(out.parent / ".render.lock"):
             started = time.monotonic()
             ensure_rendered(out, frames=500, seed=0)
             took = time.monotonic() - started
@@ -169,95 +164,12 @@ class SqueezeSession:
         return out
 
     # -- runs ----------------------------------------------------------------------
-    def orchestrator(self) -> Orchestrator:
-        if self._orchestrator is None:
-            from pytest_slamsqueeze.constraints.cgroups import CgroupUnavailable
-            from pytest_slamsqueeze.constraints.cgroups import Session as CgroupSession
-
-            try:
-                self._cg = CgroupSession()
-            except (CgroupUnavailable, OSError) as exc:
-                self._cg, self._cg_reason = None, f"cgroups unavailable: {exc}"
-            self._orchestrator = Orchestrator(self._cg, cgroup_reason=self._cg_reason, cpus=self.worker_cpus(),
-                                              **self._watching())
-        return self._orchestrator
-
-    def _watching(self) -> dict[str, Any]:
-        """The orchestrator's watch settings: stall guard, quiet-host threshold, isolation."""
-        from pytest_slamsqueeze.run.watch import HostLoad
-
-        stall = float(self.settings["stall-timeout"])
-        return {"stall_s": stall or None, "quiet": HostLoad(max_cores=float(self.settings["quiet-cores"])),
-                "isolate": bool(self.settings["isolate"])}
-
-    def podman_orchestrator(self) -> Orchestrator:
-        """Runs in containers: the same orchestrator, a runtime that starts ``podman run`` in the
-        run's group, and a cgroup tree at the same path in every hierarchy (``podman.spanning``)."""
-        if self._podman is None:
-            from pytest_slamsqueeze.constraints.cgroups import CgroupUnavailable, detect
-            from pytest_slamsqueeze.constraints.cgroups import Session as CgroupSession
-            from pytest_slamsqueeze.run import podman
-
-            reason = None
-            try:
-                self._podman_cg = CgroupSession(podman.spanning(detect()))
-            except (CgroupUnavailable, OSError) as exc:
-                self._podman_cg, reason = None, f"cgroups unavailable: {exc}"
-            session_id = self._podman_cg.id if self._podman_cg is not None else f"p{os.getpid()}"
-            runtime = podman.PodmanRuntime(
-                session_id, lambda spec: podman.image_for(load_adapter(spec.system.adapter or spec.system.name)),
-                self.cache_dir)
-            self._podman = Orchestrator(self._podman_cg, runtime=runtime, cgroup_reason=reason,
-                                        cpus=self.worker_cpus(), **self._watching())
-        return self._podman
-
     def runtime(self, point: MatrixPoint) -> str:
         value = self.setting(point, "runtime")
         try:
             return opts.runtime(str(value))
         except ValueError as exc:
             raise pytest.UsageError(f"squeeze marker runtime={value!r}: {exc}") from None
-
-    def podman_reason(self, cls: type) -> str | None:
-        """Why this system cannot run in a container here (podman missing, image not built), or None."""
-        from pytest_slamsqueeze.run import images, podman
-
-        reason = podman.missing()
-        if reason:
-            return f"podman runtime: {reason}"
-        image = podman.image_for(cls)
-        name = image[len(podman.IMAGE_PREFIX):]
-        if name not in self._image_reasons:
-            self._image_reasons[name] = images.status(name)
-        ref = f"{cls.__module__}:{cls.__qualname__}"
-        if self._image_reasons[name] is None and not cls.runner(self.cache_dir) and ref not in self._image_reasons:
-            runtime = self.podman_orchestrator().runtime
-            self._image_reasons[ref] = runtime.probe(image, ref)  # type: ignore[attr-defined]
-        return self._image_reasons[name] or self._image_reasons.get(ref)
-
-    def worker_cpus(self) -> list[int] | None:
-        """With --squeeze-cpusets under xdist: this worker's own cores."""
-        if not (self.settings["cpusets"] and self.worker_id is not None):
-            return None
-        from pytest_slamsqueeze.constraints.caps import partition_cpus
-
-        index = int(self.worker_id.lstrip("gw") or 0)
-        try:
-            return partition_cpus(sorted(os.sched_getaffinity(0)), self.worker_count, index)
-        except ValueError as exc:
-            raise pytest.UsageError(f"--squeeze-cpusets: {exc}") from None
-
-    @staticmethod
-    def _file_lock(path: Path) -> filelock.FileLock:
-        """An exclusive lock between the processes of this host (xdist workers, parallel sessions)."""
-        path.parent.mkdir(parents=True, exist_ok=True)
-        return filelock.FileLock(path)
-
-    def run_lock(self) -> contextlib.AbstractContextManager[Any]:
-        """Runs on one host never overlap (they would measure each other) unless cores are partitioned."""
-        if self.settings["cpusets"] and self.worker_id is not None:
-            return contextlib.nullcontext()
-        return self._file_lock(self.cache_dir / "run.lock")
 
     def skip_reason(self, point: MatrixPoint) -> str | None:
         try:
@@ -276,20 +188,20 @@ class SqueezeSession:
             return reason
         needs_cgroups = any(capkinds.of(p.caps, capkinds.CGROUP) for p in point.scenario.phases)
         needs_cgroups |= any(p.workloads for p in point.scenario.phases)
-        self.orchestrator()
+        self.executors.orchestrator()
         if self.runtime(point) == "podman":
-            reason = self.podman_reason(cls)
+            reason = self.executors.podman_reason(cls)
             if reason:
                 return reason
-        if needs_cgroups and self._cg is None:
-            return f"this constraint needs cgroups, and {self._cg_reason}"
+        if needs_cgroups and self.executors.cgroups is None:
+            return f"this constraint needs cgroups, and {self.executors.cgroup_reason}"
         host = self.host()
         return (host.controller_reason(point.scenario) or host.gpu_reason(point, cls)
                 or host.workload_reason(point, handle.kind, handle.path))
 
     def host(self) -> Host:
         if self._host is None:
-            self._host = Host(self._cg, self.settings["hami-lib"])
+            self._host = Host(self.executors.cgroups, self.settings["hami-lib"])
         return self._host
 
     def sensor_for(self, point: MatrixPoint, handle: DatasetHandle) -> str:
@@ -320,7 +232,7 @@ class SqueezeSession:
         ctx = RunContext(sequence=handle.sequence, frames=frames, align=alignment_for(sensor),
                          max_diff=float(self.setting(point, "t-max-diff")), gpu_env_for=gpu_env)
         runtime = self.runtime(point)
-        orch = self.podman_orchestrator() if runtime == "podman" else self.orchestrator()
+        orch = self.executors.podman_orchestrator() if runtime == "podman" else self.executors.orchestrator()
         # the same setting again (a search, another experiment, another xdist worker): keep both, atomically
         cell_dir = claim_dir(self.results_dir / "runs", point.id)
         runs: list[RunResult] = []
@@ -344,7 +256,7 @@ class SqueezeSession:
             if runs and not deadline.enabled:
                 expected = runs[-1].wall_s
             self.progress.begin_run(point.id, k + 1, repeats, len(frames), expected, nodeid)
-            with self.run_lock():
+            with self.executors.run_lock():
                 orch.on_progress = self.progress.update
                 try:
                     runs.append(orch.execute(spec, ctx))
@@ -366,7 +278,7 @@ class SqueezeSession:
             cell.labels["gpu_caps"] = gpu_mode
         cell.labels["host"] = remote.host_label()
         cell.labels["fingerprint"] = fingerprint(point.system, cls, options, handle.sequence, frames,
-                                                 point.scenario.caps, len(self.worker_cpus() or []) or None)
+                                                 point.scenario.caps, len(self.executors.worker_cpus() or []) or None)
         cell.labels.update(labels or {})
         self.cells.append(cell)
         self._write_cell(cell)
@@ -465,37 +377,9 @@ class SqueezeSession:
             return
         from pytest_slamsqueeze.reporting import findings
 
-        self.findings_ctx = self.findings_context()
+        self.findings_ctx = summary.findings_context(self)
         self.findings = findings.write(self.results_dir, self.findings_ctx)
         junit.add_findings(config, self.findings)
-
-    def findings_context(self) -> Any:
-        from pytest_slamsqueeze.constraints.caps import available_cores
-        from pytest_slamsqueeze.evaluation.findings import Context
-
-        missing, gpu_systems = {}, []
-        for name in known_systems():
-            try:
-                cls = load_adapter(name)
-                why = missing_for(cls, self.cache_dir)  # a system built into --squeeze-cache is not missing
-            except (ValueError, ImportError, AttributeError, TypeError) as exc:
-                cls, why = None, f"cannot be loaded: {exc}"
-            if why:
-                missing[name] = why
-            if cls is not None and getattr(cls, "uses_gpu", False):
-                gpu_systems.append(name)
-        skips: dict[str, list[str]] = {}
-        for path in sorted((self.results_dir / "skips").glob("*.json")):
-            try:
-                data = json.loads(path.read_text())
-            except (OSError, ValueError):
-                continue
-            skips.setdefault(data.get("experiment", ""), []).append(f"{data.get('system')}: {data.get('reason')}"
-                                                                   if not str(data.get("reason", "")).startswith(
-                                                                       str(data.get("system"))) else data["reason"])
-        gpu = self.host().gpu_support()
-        return Context(host_cores=available_cores(), gpu=gpu.available, gpu_reason=gpu.reason, missing=missing,
-                       gpu_systems=tuple(gpu_systems), skips=skips, load_15min=os.getloadavg()[2])
 
     def report_header(self) -> list[str]:
         datasets = ", ".join(f"{k}:{p}" for k, p in self.datasets())
@@ -504,62 +388,7 @@ class SqueezeSession:
                 f"results {self.results_dir}"]
 
     def terminal_summary(self, tr: Any) -> None:
-        if not self.is_controller:
-            return
-        for message in self.messages:
-            tr.write_line(f"slamsqueeze: {message}" if not message.startswith("slamsqueeze") else message)
-        if not (self.results_dir / "cells").is_dir():
-            self._summarise_findings(tr)
-            return
-        from pytest_slamsqueeze.reporting import report
-
-        written = report.write_all(self.results_dir, self.settings["spread"])
-        tr.section("slamsqueeze results")
-        cells = report.load_cells(self.results_dir)
-        for table in report.tables(cells):
-            tr.write_line(report.render_text(table, self.settings["spread"]))
-            tr.write_line("")
-        phases = report.phase_table(cells)
-        if phases:
-            tr.write_line(phases)
-            tr.write_line("")
-        for data in cells:
-            for run in data.get("run_results", []):
-                for warning in run.get("warnings", []):
-                    tr.write_line(f"warning: {run.get('run_id')}: {warning}")
-        self._summarise_comparisons(tr)
-        tr.write_line(f"results: {self.results_dir} ({len(written)} report files)")
-        self._summarise_findings(tr)
-
-    def _summarise_findings(self, tr: Any) -> None:
-        if not self.findings:
-            return
-        from pytest_slamsqueeze.reporting import findings
-
-        tr.section("slamsqueeze findings (the paper's, on this session's cells)")
-        tr.write_line(findings.render_text(self.findings, getattr(self, "findings_ctx", None)))
-        tr.write_line(f"findings: {self.results_dir / 'findings.md'} (criteria there and in findings.json)")
-
-    def _summarise_comparisons(self, tr: Any) -> None:
-        from pytest_slamsqueeze.reporting import report
-
-        cells = [c for c in report.load_cells(self.results_dir) if c.get("labels", {}).get("comparison")]
-        if self.settings["compare"] and cells:
-            tr.write_line(f"comparison with baseline {self.settings['compare']!r} "
-                          f"(tolerance {self.settings['tolerance']}):")
-            for c in sorted(cells, key=lambda c: c["key"]):
-                cmp = c["labels"]["comparison"]
-                verdict = "REGRESSED " + ", ".join(cmp["regressions"]) if cmp["regressions"] else "ok"
-                if cmp.get("mismatches") and not cmp.get("forced"):
-                    verdict = "NOT COMPARED: measured on another " + ", ".join(cmp["mismatches"])
-                tr.write_line(f"  {c['key']}: {verdict}")
-                for line in cmp["lines"]:
-                    tr.write_line(f"    {line.strip()}")
-        if self.settings["save"]:
-            from pytest_slamsqueeze.evaluation import baseline
-
-            path = baseline.save(report.load_cells(self.results_dir), self.baseline_dir, self.settings["save"])
-            tr.write_line(f"saved baseline {self.settings['save']!r}: {path}")
+        summary.terminal_summary(self, tr)
 
     def send_cells(self) -> None:
         """On a worker of another host: this worker's cells, for the controller (xdist's workeroutput)."""
@@ -573,12 +402,7 @@ class SqueezeSession:
 
     def close(self) -> None:
         self.progress.uninstall()
-        if self._cg is not None:
-            self._cg.close()
-            self._cg = None
-        if self._podman_cg is not None:
-            self._podman_cg.close()
-            self._podman_cg = None
+        self.executors.close()
         if self._claimed_results:  # claimed at start so no other session takes the name; empty: remove
             with contextlib.suppress(OSError):
                 self.results_dir.rmdir()

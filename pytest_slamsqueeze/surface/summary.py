@@ -1,0 +1,110 @@
+"""What a session prints at its end and what its findings are judged against.
+
+The terminal summary (tables, phases, warnings, the baseline comparison, the
+findings report) and the findings' context (host cores, GPU, which systems are
+missing and why), read from the results folder so that every xdist worker's
+cells are in them.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from typing import TYPE_CHECKING, Any
+
+from pytest_slamsqueeze.run.adapter import known_systems, load_adapter, missing_for
+
+if TYPE_CHECKING:
+    from pytest_slamsqueeze.surface.session import SqueezeSession
+
+
+def terminal_summary(session: SqueezeSession, tr: Any) -> None:
+    if not session.is_controller:
+        return
+    for message in session.messages:
+        tr.write_line(f"slamsqueeze: {message}" if not message.startswith("slamsqueeze") else message)
+    if not (session.results_dir / "cells").is_dir():
+        summarise_findings(session, tr)
+        return
+    from pytest_slamsqueeze.reporting import report
+
+    written = report.write_all(session.results_dir, session.settings["spread"])
+    tr.section("slamsqueeze results")
+    cells = report.load_cells(session.results_dir)
+    for table in report.tables(cells):
+        tr.write_line(report.render_text(table, session.settings["spread"]))
+        tr.write_line("")
+    phases = report.phase_table(cells)
+    if phases:
+        tr.write_line(phases)
+        tr.write_line("")
+    for data in cells:
+        for run in data.get("run_results", []):
+            for warning in run.get("warnings", []):
+                tr.write_line(f"warning: {run.get('run_id')}: {warning}")
+    summarise_comparisons(session, tr)
+    tr.write_line(f"results: {session.results_dir} ({len(written)} report files)")
+    summarise_findings(session, tr)
+
+
+def summarise_findings(session: SqueezeSession, tr: Any) -> None:
+    if not session.findings:
+        return
+    from pytest_slamsqueeze.reporting import findings
+
+    tr.section("slamsqueeze findings (the paper's, on this session's cells)")
+    tr.write_line(findings.render_text(session.findings, getattr(session, "findings_ctx", None)))
+    tr.write_line(f"findings: {session.results_dir / 'findings.md'} (criteria there and in findings.json)")
+
+
+def summarise_comparisons(session: SqueezeSession, tr: Any) -> None:
+    from pytest_slamsqueeze.reporting import report
+
+    cells = [c for c in report.load_cells(session.results_dir) if c.get("labels", {}).get("comparison")]
+    if session.settings["compare"] and cells:
+        tr.write_line(f"comparison with baseline {session.settings['compare']!r} "
+                      f"(tolerance {session.settings['tolerance']}):")
+        for c in sorted(cells, key=lambda c: c["key"]):
+            cmp = c["labels"]["comparison"]
+            verdict = "REGRESSED " + ", ".join(cmp["regressions"]) if cmp["regressions"] else "ok"
+            if cmp.get("mismatches") and not cmp.get("forced"):
+                verdict = "NOT COMPARED: measured on another " + ", ".join(cmp["mismatches"])
+            tr.write_line(f"  {c['key']}: {verdict}")
+            for line in cmp["lines"]:
+                tr.write_line(f"    {line.strip()}")
+    if session.settings["save"]:
+        from pytest_slamsqueeze.evaluation import baseline
+
+        path = baseline.save(report.load_cells(session.results_dir), session.baseline_dir, session.settings["save"])
+        tr.write_line(f"saved baseline {session.settings['save']!r}: {path}")
+
+
+
+def findings_context(session: SqueezeSession) -> Any:
+    """What the findings need to know of this host and installation to say why one is not decidable."""
+    from pytest_slamsqueeze.constraints.caps import available_cores
+    from pytest_slamsqueeze.evaluation.findings import Context
+
+    missing, gpu_systems = {}, []
+    for name in known_systems():
+        try:
+            cls = load_adapter(name)
+            why = missing_for(cls, session.cache_dir)  # a system built into --squeeze-cache is not missing
+        except (ValueError, ImportError, AttributeError, TypeError) as exc:
+            cls, why = None, f"cannot be loaded: {exc}"
+        if why:
+            missing[name] = why
+        if cls is not None and getattr(cls, "uses_gpu", False):
+            gpu_systems.append(name)
+    skips: dict[str, list[str]] = {}
+    for path in sorted((session.results_dir / "skips").glob("*.json")):
+        try:
+            data = json.loads(path.read_text())
+        except (OSError, ValueError):
+            continue
+        skips.setdefault(data.get("experiment", ""), []).append(f"{data.get('system')}: {data.get('reason')}"
+                                                               if not str(data.get("reason", "")).startswith(
+                                                                   str(data.get("system"))) else data["reason"])
+    gpu = session.host().gpu_support()
+    return Context(host_cores=available_cores(), gpu=gpu.available, gpu_reason=gpu.reason, missing=missing,
+                   gpu_systems=tuple(gpu_systems), skips=skips, load_15min=os.getloadavg()[2])
