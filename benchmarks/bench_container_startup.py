@@ -27,10 +27,9 @@ from pytest_slamsqueeze.core.spec import DatasetSpec, DeadlineSpec, RunSpec, Sys
 from pytest_slamsqueeze.datasets import open_dataset  # noqa: E402
 from pytest_slamsqueeze.datasets.synthetic import ensure_rendered  # noqa: E402
 from pytest_slamsqueeze.evaluation.results import read_events  # noqa: E402
-from pytest_slamsqueeze.run import podman  # noqa: E402
+from pytest_slamsqueeze.run import podman, podman_setup  # noqa: E402
 from pytest_slamsqueeze.run.adapter import load_adapter  # noqa: E402
 from pytest_slamsqueeze.run.orchestrator import Orchestrator, RunContext  # noqa: E402
-from pytest_slamsqueeze.run.runtime import LocalRuntime  # noqa: E402
 
 FRAMES = 10
 
@@ -48,7 +47,7 @@ def main() -> None:
     adapter = "podman_systems:Busy"
     cls = load_adapter(adapter)
     local = Orchestrator(cgroups.Session(register_atexit=False))
-    spanning = cgroups.Session(podman.spanning(cgroups.detect()), register_atexit=False)
+    spanning = cgroups.Session(podman_setup.spanning(cgroups.detect()), register_atexit=False)
     container = Orchestrator(spanning, runtime=podman.PodmanRuntime(spanning.id, lambda s: podman.image_for(cls),
                                                                      work / "cache"))
     rows: dict[str, list[tuple[float, float, float]]] = {"local": [], "podman": []}

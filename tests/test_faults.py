@@ -10,7 +10,6 @@ that no process is left in any group: the next test starts clean.
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import subprocess
 import sys
@@ -280,7 +279,7 @@ def test_kill_9_of_the_harness_ends_runner_and_children_within_a_second(backend,
 def test_xdist_worker_crash_fails_that_test_only(pytester, tum, monkeypatch):
     pytest.importorskip("xdist")
     monkeypatch.setenv("PYTHONPATH", TESTS)
-    pytester.makepyfile(test_crash=textwrap.dedent(f"""
+    pytester.makepyfile(test_crash=textwrap.dedent("""
         import os, sys
         import pytest
 

@@ -21,7 +21,7 @@ import pytest
 from pytest_slamsqueeze.constraints import cgroups
 from pytest_slamsqueeze.core.spec import DatasetSpec, DeadlineSpec, Phase, RunSpec, SystemSpec
 from pytest_slamsqueeze.datasets import open_dataset
-from pytest_slamsqueeze.run import images, podman
+from pytest_slamsqueeze.run import images, podman, podman_setup
 from pytest_slamsqueeze.run.adapter import load_adapter
 from pytest_slamsqueeze.run.orchestrator import Orchestrator, RunContext
 
@@ -38,10 +38,10 @@ def test_a_group_at_different_paths_per_hierarchy_is_refused(tmp_path):
     mounts = {"cpu": str(tmp_path / "cpu"), "memory": str(tmp_path / "memory")}
     backend = cgroups.V1Backend(fs, mounts, dict(mounts), frozenset(mounts), {})
     same = cgroups.V1Group(backend, "r", {"cpu": mounts["cpu"] + "/a/r", "memory": mounts["memory"] + "/a/r"})
-    assert podman.cgroup_parent(same) == "/a/r"
+    assert podman_setup.cgroup_parent(same) == "/a/r"
     apart = cgroups.V1Group(backend, "r", {"cpu": mounts["cpu"] + "/a/r", "memory": mounts["memory"] + "/b/a/r"})
-    with pytest.raises(podman.PodmanError, match="different paths"):
-        podman.cgroup_parent(apart)
+    with pytest.raises(podman_setup.PodmanError, match="different paths"):
+        podman_setup.cgroup_parent(apart)
 
 
 def test_mounts_name_the_run_folder_writable_and_everything_else_read_only(tmp_path):
@@ -55,21 +55,21 @@ def test_mounts_name_the_run_folder_writable_and_everything_else_read_only(tmp_p
                    DatasetSpec("synthetic", str(data)), DeadlineSpec(), str(out))
     extra = tmp_path / "site"
     extra.mkdir()
-    volumes, pythonpath = podman.mounts_for(spec, out, tmp_path / "code", {"PYTHONPATH": str(extra)})
+    volumes, pythonpath = podman_setup.mounts_for(spec, out, tmp_path / "code", {"PYTHONPATH": str(extra)})
     assert f"{out}:{out}:rw" in volumes
-    assert f"{tmp_path / 'code'}:{podman.CODE_MOUNT}:ro" in volumes
+    assert f"{tmp_path / 'code'}:{podman_setup.CODE_MOUNT}:ro" in volumes
     assert f"{data}:{data}:ro" in volumes and f"{vocab}:{vocab}:ro" in volumes
     assert not any(v.startswith(f"{data / 'sub'}:") for v in volumes), "a path inside a mounted one is not mounted twice"
     assert [v for v in volumes if v.endswith(":rw")] == [f"{out}:{out}:rw"]
     assert str(HERE.resolve()) in pythonpath  # the test adapter's module, imported in the container
-    assert pythonpath[0] == podman.CODE_MOUNT and str(extra) in pythonpath and f"{extra}:{extra}:ro" in volumes
+    assert pythonpath[0] == podman_setup.CODE_MOUNT and str(extra) in pythonpath and f"{extra}:{extra}:ro" in volumes
 
 
 def test_staged_code_is_keyed_by_content(tmp_path):
-    a = podman.stage_code(tmp_path)
+    a = podman_setup.stage_code(tmp_path)
     assert (a / "pytest_slamsqueeze" / "run" / "runner.py").is_file()
     assert (a / "pytest_slamsqueeze" / "systems" / "orbslam3" / "adapter.py").is_file()
-    assert podman.stage_code(tmp_path) == a
+    assert podman_setup.stage_code(tmp_path) == a
 
 
 def test_without_podman_the_reason_says_how_to_install_it(monkeypatch):
@@ -106,7 +106,7 @@ def synthetic(tmp_path_factory):
 @pytest.fixture
 def session(ready):
     try:
-        s = cgroups.Session(podman.spanning(cgroups.detect()), register_atexit=False)
+        s = cgroups.Session(podman_setup.spanning(cgroups.detect()), register_atexit=False)
     except cgroups.CgroupUnavailable as exc:
         pytest.skip(f"cgroups unavailable: {exc}")
     yield s
@@ -214,13 +214,13 @@ KILLED_SESSION = textwrap.dedent("""
     import sys
     sys.path.insert(0, {here!r})
     from pytest_slamsqueeze.constraints import cgroups
-    from pytest_slamsqueeze.run import podman
+    from pytest_slamsqueeze.run import podman, podman_setup
     from pytest_slamsqueeze.run.adapter import load_adapter
     from pytest_slamsqueeze.core.spec import DatasetSpec, DeadlineSpec, RunSpec, SystemSpec
     from pytest_slamsqueeze.datasets import open_dataset
     from pytest_slamsqueeze.run.orchestrator import Orchestrator, RunContext
     seq = open_dataset("synthetic", {root!r})
-    s = cgroups.Session(podman.spanning(cgroups.detect()))
+    s = cgroups.Session(podman_setup.spanning(cgroups.detect()))
     print(s.id, flush=True)
     spec = RunSpec("killed", SystemSpec("podman-busy", "stereo", adapter="podman_systems:Busy",
                    options={{"busy_ms": 1, "sleep_s": 5}}), DatasetSpec("synthetic", {root!r}, count=30),
@@ -250,7 +250,7 @@ def test_a_killed_sessions_container_and_groups_are_reaped(ready, synthetic, tmp
     messages = podman.reap_stale()
     assert any(sid in m and "removed" in m for m in messages), messages
     assert containers_of(label) == []
-    messages = cgroups.remove_stale(podman.spanning(cgroups.detect()))
+    messages = cgroups.remove_stale(podman_setup.spanning(cgroups.detect()))
     assert any(sid in m for m in messages), messages
-    left = [p for p in podman._v1_mount_points() if (Path(p) / "slamsqueeze" / sid).exists()]
+    left = [p for p in podman_setup._v1_mount_points() if (Path(p) / "slamsqueeze" / sid).exists()]
     assert left == [], f"the killed session's groups are still in {left}"

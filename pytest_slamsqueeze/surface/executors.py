@@ -73,15 +73,15 @@ class Executors:
 
     def podman_orchestrator(self) -> Orchestrator:
         """Runs in containers: the same orchestrator, a runtime that starts ``podman run`` in the
-        run's group, and a cgroup tree at the same path in every hierarchy (``podman.spanning``)."""
+        run's group, and a cgroup tree at the same path in every hierarchy (``podman_setup.spanning``)."""
         if self._podman is None:
             from pytest_slamsqueeze.constraints.cgroups import CgroupUnavailable, detect
             from pytest_slamsqueeze.constraints.cgroups import Session as CgroupSession
-            from pytest_slamsqueeze.run import podman
+            from pytest_slamsqueeze.run import podman, podman_setup
 
             reason = None
             try:
-                self._podman_cg = CgroupSession(podman.spanning(detect()))
+                self._podman_cg = CgroupSession(podman_setup.spanning(detect()))
             except (CgroupUnavailable, OSError) as exc:
                 self._podman_cg, reason = None, f"cgroups unavailable: {exc}"
             session_id = self._podman_cg.id if self._podman_cg is not None else f"p{os.getpid()}"

@@ -359,11 +359,11 @@ class SqueezeSession:
         """Remove what a killed earlier session left behind, and put host facts into JUnit."""
         try:
             from pytest_slamsqueeze.constraints.cgroups import CgroupUnavailable, detect, remove_stale
-            from pytest_slamsqueeze.run import podman
+            from pytest_slamsqueeze.run import podman, podman_setup
 
             # containers first (podman stops them), then every hierarchy a podman run may have used
             self.messages += podman.reap_stale() if podman.podman_bin() and os.geteuid() == 0 else []
-            self.messages += remove_stale(podman.spanning(detect()))
+            self.messages += remove_stale(podman_setup.spanning(detect()))
         except (CgroupUnavailable, OSError) as exc:
             self.messages.append(f"no stale-cgroup check: {exc}")
         junit.add_host_facts(config)
