@@ -15,8 +15,8 @@
 // Tracking quality per frame is OKVIS2's own (TrackingQuality: Good, Marginal,
 // Lost below 1 % of the image tracked); a run whose tracking is Lost at the end
 // (no recovery) or that never published a state is a tracking failure. OKVIS2
-// keeps reporting Good while its estimate runs away (seen under a 1-core cap:
-// ATE 0.9 m, every frame Good), so a state that is non-finite or whose speed
+// need not report Lost while its estimate runs away (seen once under a 1-core
+// cap: ATE 0.9 m, not Lost at the end), so a state that is non-finite or whose speed
 // exceeds the run option max_speed_mps (default 50, as for OpenVINS) fails the
 // run as diverged; the largest speed seen is in status.json either way.
 #include <glog/logging.h>
@@ -232,7 +232,7 @@ class Okvis2 : public ss::System {
       std::snprintf(buf, sizeof buf, "diverged at frame %lld: OKVIS2's state became non-finite",
                     static_cast<long long>(index));
     else if (speed > max_speed_mps_)
-      std::snprintf(buf, sizeof buf, "diverged at frame %lld: OKVIS2's speed estimate %.1f m/s > %.0f m/s",
+      std::snprintf(buf, sizeof buf, "diverged at frame %lld: OKVIS2's speed estimate %.2f m/s > %g m/s",
                     static_cast<long long>(index), speed, max_speed_mps_);
     else
       return;
