@@ -120,6 +120,22 @@ def test_e1_3_reproduced_when_a_tight_cap_fails_the_cell():
     assert "map reset" in o.measured[0] and "paper at 0.5 cores: 94 / x" in o.measured[0]
 
 
+def test_e1_3_counts_runs_two_failed_repeats_of_three_are_a_failure():
+    """A cell that "succeeded" on its one surviving run (2 poses) still failed where it matters: 2 of 3 runs."""
+    outcomes = [("failed", "finish() saved no poses to trajectory.txt; 43 live poses"), ("failed", "died"),
+                ("succeeded", None)]
+    rr = [{"run_id": f"r{k}", "outcome": o, "failure": f, "valid": True, "delivered": 50, "tracking_s": 25.0}
+          for k, (o, f) in enumerate(outcomes, 1)]
+    o = one(e1(**{"0.5 cores": dict(caps={"cpu": 0.5}, loss=89.0, poses=2, run_results=rr)}), "E1.3")
+    assert o.verdict == fd.REPRODUCED and "fails in 2 of 3 runs from the 0.5 cores cap" in o.measured[0]
+    assert "43 live poses" in o.measured[0]
+    rr[1] = {**rr[1], "outcome": "succeeded", "failure": None}  # one failure in three: not the cap's doing
+    o = one(e1(**{"0.5 cores": dict(caps={"cpu": 0.5}, loss=89.0, poses=2, run_results=rr)}), "E1.3")
+    assert o.verdict == fd.NOT_REPRODUCED and "(1 of 3 runs failed)" in o.measured[0]
+    rr[0] = {**rr[0], "valid": False}  # an invalid run says nothing about tracking
+    assert fd.failed_runs(cell("E1", "x", run_results=rr)) == (0, 2)
+
+
 def test_e1_3_not_reproduced_when_every_cap_only_reduces_poses():
     o = one(e1(), "E1.3")
     assert o.verdict == fd.NOT_REPRODUCED and "236" in o.measured[0]

@@ -131,6 +131,21 @@ def failed(cell: dict[str, Any]) -> bool:
     return bool(cell.get("failed"))
 
 
+def failed_runs(cell: dict[str, Any]) -> tuple[int, int]:
+    """(failed, valid) runs of the cell; a cell without per-run outcomes counts as one run, failed or not.
+    Invalid runs (a constraint not in force) say nothing about tracking and are left out."""
+    outcomes = [r.get("outcome") for r in runs(cell) if r.get("outcome") and r.get("valid", True)]
+    if not outcomes:
+        return (1, 1) if failed(cell) else (0, 1)
+    return sum(o != "succeeded" for o in outcomes), len(outcomes)
+
+
+def mostly_failed(cell: dict[str, Any]) -> bool:
+    """At least half the runs failed: with three repeats, two failures are the cap's doing, not a fluke."""
+    bad, n = failed_runs(cell)
+    return 2 * bad >= n
+
+
 def cap(cell: dict[str, Any], key: str = "cpu") -> float | None:
     return (cell.get("labels", {}).get("caps") or {}).get(key)
 
@@ -289,26 +304,31 @@ def check_e1_2(view: View, ctx: Context) -> tuple[str, list[str], str | None]:
 
 
 def check_e1_3(view: View, ctx: Context) -> tuple[str, list[str], str | None]:
-    """Criterion: some row whose uncapped deadline cell succeeded fails (no successful run) under a
-    binding CPU cap; the failure reasons are shown. Not reproduced when every row still succeeds under
-    every binding cap. Not decidable without a binding cap."""
+    """Criterion: some row whose uncapped deadline runs mostly succeed fails in at least half of its runs
+    under a binding CPU cap (two of three repeats: a cell whose one surviving run gave two poses is a
+    failure, not "fewer poses"); the failure reasons are shown. Not reproduced when every row still
+    succeeds in most runs under every binding cap. Not decidable without a binding cap."""
     if reason := _not_run(view, ctx, "E1", "suites/e1_cpu.py"):
         return UNDECIDABLE, [], reason
     lines, failing, tested = [], [], 0
     for row, cols in sorted(view.rows("E1").items()):
         dl = cols.get("deadline")
         capped = sorted((c for c in cols.values() if binding(c)), key=lambda c: -cap(c))
-        if dl is None or failed(dl) or not capped:
+        if dl is None or mostly_failed(dl) or not capped:
             continue
         tested += 1
-        bad = [c for c in capped if failed(c)]
+        bad = [c for c in capped if mostly_failed(c)]
         if bad:
             failing.append(row)
-            lines.append(f"{row}: fails from the {bad[0]['column']} cap ({bad[0]['entry']}: "
-                         f"{'; '.join(dict.fromkeys(bad[0].get('failures') or []))})")
+            n_bad, n = failed_runs(bad[0])
+            why = [r.get("failure") for r in runs(bad[0]) if r.get("failure")] or bad[0].get("failures") or []
+            lines.append(f"{row}: fails in {n_bad} of {n} runs from the {bad[0]['column']} cap ({bad[0]['entry']}: "
+                         f"{'; '.join(dict.fromkeys(why))})")
         else:
             tight = capped[-1]
-            lines.append(f"{row}: succeeds under every binding cap; at {tight['column']}: {tight['entry']}")
+            n_bad, n = failed_runs(tight)
+            lines.append(f"{row}: succeeds in most runs under every binding cap; at {tight['column']}: "
+                         f"{tight['entry']}" + (f" ({n_bad} of {n} runs failed)" if n_bad else ""))
         p = paper_entry(PAPER_E1, E1_COLUMNS, row, capped[-1]["column"])
         if p:
             lines[-1] += f"; paper at {capped[-1]['column']}: {p}"
