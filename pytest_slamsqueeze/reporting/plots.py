@@ -20,7 +20,10 @@ switches the user's backend nor leaves figures open.
 
 from __future__ import annotations
 
+import multiprocessing
+import os
 import warnings
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any, Callable
 
@@ -32,6 +35,8 @@ from pytest_slamsqueeze.reporting.trajectory_plot import plot_trajectory, trajec
 
 
 # --------------------------------------------------------------------------- the whole folder
+
+RUNS_PER_JOB = 8  # a worker process costs ~1 s to start (matplotlib's import): worth it from 8 runs each
 
 
 def find_runs(results_dir: Path, cells: list[dict[str, Any]]) -> list[RunFolder]:
@@ -80,6 +85,18 @@ def _run_dir(results_dir: Path, key: str, result: dict[str, Any], repeat: int) -
     return None
 
 
+def _draw_run(run: RunFolder) -> tuple[list[Path], list[str]]:
+    """One run's timeline and trajectory (in a worker process, or here): the files, and what failed."""
+    paths, problems = [], []
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        for draw in (plot_timeline, plot_trajectory):
+            if (path := _attempt(draw, run, what=f"{draw.__name__} {run.path}")) is not None:
+                paths.append(path)
+    problems += [str(w.message) for w in caught]
+    return paths, problems
+
+
 def _attempt(draw: Callable[..., Path | None], *args: Any, what: str) -> Path | None:
     """A plot that fails is reported and skipped: the tables and the other plots still get written."""
     try:
@@ -97,10 +114,17 @@ def write_all(results_dir: Path, cells: list[dict[str, Any]]) -> list[Path]:
     """
     results_dir = Path(results_dir)
     written: list[Path] = []
-    for run in find_runs(results_dir, cells):
-        for draw in (plot_timeline, plot_trajectory):
-            if (path := _attempt(draw, run, what=f"{draw.__name__} {run.path}")) is not None:
-                written.append(path)
+    runs = find_runs(results_dir, cells)
+    jobs = min(len(runs) // RUNS_PER_JOB, len(os.sched_getaffinity(0)))
+    if jobs > 1:  # the session's runs are over: its cores are free, and each run's pair takes ~1 s
+        with ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
+            drawn = list(pool.map(_draw_run, runs, chunksize=max(1, len(runs) // (4 * jobs))))
+    else:
+        drawn = [_draw_run(run) for run in runs]
+    for paths, problems in drawn:
+        written += paths
+        for problem in problems:
+            warnings.warn(problem, stacklevel=2)
     groups: dict[tuple[str, str], list[dict[str, Any]]] = {}
     for cell in cells:
         exp = (cell.get("labels") or {}).get("experiment") or "results"
