@@ -9,13 +9,27 @@ from typing import Iterator
 import pytest
 
 from pytest_slamsqueeze.constraints import cgroups as cg
+from pytest_slamsqueeze.run.build import default_cache
 
 # The sessions tests start (pytester moves HOME) would each render the embedded sequence and train a vocabulary
 # into a fresh ~/.cache: a minute per session on 2 cores. They share one per-machine cache instead, which holds
 # no built system, so system="installed" still means what a test names. Set SLAMSQUEEZE_CACHE to override.
+# Built systems (OKVIS2, OpenVINS) stay where `slamsqueeze build` put them: the tests that run them read
+# SLAMSQUEEZE_TEST_BUILD_CACHE, taken here before the override.
 SQUEEZE_CACHE = Path(os.environ.get("SLAMSQUEEZE_TEST_CACHE") or Path.home() / ".cache" / "slamsqueeze" / "tests") \
     / "sessions"
+os.environ.setdefault("SLAMSQUEEZE_TEST_BUILD_CACHE", str(default_cache()))
 os.environ.setdefault("SLAMSQUEEZE_CACHE", str(SQUEEZE_CACHE))
+
+
+def build_cache() -> Path:
+    """Where the built systems are (the user's cache, or SLAMSQUEEZE_CACHE as set before the tests)."""
+    return Path(os.environ["SLAMSQUEEZE_TEST_BUILD_CACHE"])
+
+
+@pytest.fixture(scope="session", name="build_cache")
+def build_cache_fixture() -> Path:
+    return build_cache()
 
 
 @pytest.fixture(scope="session")

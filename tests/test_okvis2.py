@@ -83,12 +83,11 @@ def test_okvis2_is_registered_and_says_how_to_build_it(tmp_path):
                                            / "okvis2_runner")]
 
 
-def test_okvis2_tracks_the_start_of_the_synthetic_sequence(tmp_path):
+def test_okvis2_tracks_the_start_of_the_synthetic_sequence(tmp_path, build_cache):
     """A real run, when OKVIS2 is built: 60 frames without a deadline, every one posed after start-up."""
-    from pytest_slamsqueeze.run.build import default_cache
     from pytest_slamsqueeze.datasets.synthetic import ensure_rendered
 
-    cache = default_cache()
+    cache = build_cache
     reason = Okvis2.missing(cache)
     if reason:
         pytest.skip(reason)

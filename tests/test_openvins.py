@@ -9,6 +9,7 @@ recordings and skips without them.
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import pytest
@@ -17,7 +18,9 @@ from pytest_slamsqueeze.run.adapter import load_adapter, missing_for
 from pytest_slamsqueeze.run.build import default_cache
 
 pytest_plugins = ["pytester"]
-CACHE = default_cache()  # read before pytester moves HOME
+# the user's cache, as tests/conftest.py read it before pointing the tests' sessions elsewhere (and before
+# pytester moves HOME)
+CACHE = Path(os.environ.get("SLAMSQUEEZE_TEST_BUILD_CACHE") or default_cache())
 MISSING = missing_for(load_adapter("openvins"), CACHE)
 pytestmark = pytest.mark.skipif(bool(MISSING), reason=f"OpenVINS is not built: {MISSING}")
 
