@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import textwrap
 from pathlib import Path
 from typing import Any
 
@@ -54,7 +55,9 @@ def plot_experiment(cells: list[dict[str, Any]], path: Path) -> Path | None:
         handles.append(Line2D([], [], ls="none", marker="x", ms=8, mew=2, color="0.3",
                               label="failed cell (frame loss only)"))
         fig.legend(handles=handles, loc="outside lower center", ncols=min(len(handles), 6), frameon=False)
-        notes = "; ".join(table.notes)
+        # one note a line, wrapped to about the figure's width, so that none runs off its edges
+        width = max(60, int(fig.get_figwidth() * 13))
+        notes = "\n".join(textwrap.fill(n, width) for n in table.notes)
         fig.suptitle(f"{table.experiment} on {table.dataset}: frame loss, ATE and SPE against the constraint"
                      + (f"\n{notes}" if notes else ""), fontsize=10)
         return save(fig, path)
