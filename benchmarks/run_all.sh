@@ -20,4 +20,7 @@ fi
     echo "== harness overhead: harness vs bare loop";       nice -n 5 $PY benchmarks/bench_harness.py $HARNESS
     echo "== ORB-SLAM3 track time (context)";               nice -n 5 $PY benchmarks/bench_orbslam3.py
     echo "== session wall vs camera time (quick start)";   nice -n 5 $PY benchmarks/bench_session.py $SESSION
+    if command -v podman >/dev/null; then
+        echo "== container start-up per run";              nice -n 5 $PY benchmarks/bench_container_startup.py
+    fi
 } 2>&1 | tee benchmarks/last-run.txt
