@@ -170,7 +170,10 @@ def test_frame_indexed_phases_change_cpu_use_at_those_frames(cg, tum, options, t
         arrival = clock + frame / rate
         assert abs(p["t"] - arrival) <= 1 / rate + 0.02, f"{p['phase']} began {p['t'] - arrival:+.3f} s off frame {frame}"
     cores = phase_cores(tmp_path / "step" / "telemetry.csv", [start, r.phases[1]["t"], r.phases[2]["t"], end])
-    assert cores[1] <= 0.5 * 1.1, f"squeeze phase used {cores[1]:.2f} cores"
+    # a 1-1.5 s phase read from 100 ms telemetry samples: each end's sample may lag its stamp by a few tens of
+    # ms on 2 busy cores, so 20 % here (0.58 was seen once on the synthetic e2e sequence); whole runs hold a
+    # 0.5-core cap to 1-2 % (test_caps, the E1 suite test)
+    assert cores[1] <= 0.5 * 1.2, f"squeeze phase used {cores[1]:.2f} cores"
     # the cap took and was lifted: both free phases use clearly more than the squeeze (TUM ~1.3 cores, the small
     # synthetic e2e frames ~0.6-0.8; an absolute 0.7 suited only TUM)
     assert min(cores[0], cores[2]) > 1.2 * cores[1], \
