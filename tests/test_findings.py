@@ -126,7 +126,9 @@ def test_e1_3_counts_runs_two_failed_repeats_of_three_are_a_failure():
                 ("succeeded", None)]
     rr = [{"run_id": f"r{k}", "outcome": o, "failure": f, "valid": True, "delivered": 50, "tracking_s": 25.0}
           for k, (o, f) in enumerate(outcomes, 1)]
-    o = one(e1(**{"0.5 cores": dict(caps={"cpu": 0.5}, loss=89.0, poses=2, run_results=rr)}), "E1.3")
+    failures = [f for o, f in outcomes if o == "failed"]  # as Cell.to_dict lists them
+    o = one(e1(**{"0.5 cores": dict(caps={"cpu": 0.5}, loss=89.0, poses=2, run_results=rr, failures=failures)}),
+            "E1.3")
     assert o.verdict == fd.REPRODUCED and "fails in 2 of 3 runs from the 0.5 cores cap" in o.measured[0]
     assert "43 live poses" in o.measured[0]
     rr[1] = {**rr[1], "outcome": "succeeded", "failure": None}  # one failure in three: not the cap's doing

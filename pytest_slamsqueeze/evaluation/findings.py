@@ -321,9 +321,8 @@ def check_e1_3(view: View, ctx: Context) -> tuple[str, list[str], str | None]:
         if bad:
             failing.append(row)
             n_bad, n = failed_runs(bad[0])
-            why = [r.get("failure") for r in runs(bad[0]) if r.get("failure")] or bad[0].get("failures") or []
             lines.append(f"{row}: fails in {n_bad} of {n} runs from the {bad[0]['column']} cap ({bad[0]['entry']}: "
-                         f"{'; '.join(dict.fromkeys(why))})")
+                         f"{'; '.join(dict.fromkeys(bad[0].get('failures') or []))})")
         else:
             tight = capped[-1]
             n_bad, n = failed_runs(tight)
