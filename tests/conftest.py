@@ -22,14 +22,10 @@ os.environ.setdefault("SLAMSQUEEZE_TEST_BUILD_CACHE", str(default_cache()))
 os.environ.setdefault("SLAMSQUEEZE_CACHE", str(SQUEEZE_CACHE))
 
 
+@pytest.fixture(scope="session")
 def build_cache() -> Path:
     """Where the built systems are (the user's cache, or SLAMSQUEEZE_CACHE as set before the tests)."""
     return Path(os.environ["SLAMSQUEEZE_TEST_BUILD_CACHE"])
-
-
-@pytest.fixture(scope="session", name="build_cache")
-def build_cache_fixture() -> Path:
-    return build_cache()
 
 
 @pytest.fixture(scope="session")

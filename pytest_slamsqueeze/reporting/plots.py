@@ -87,14 +87,13 @@ def _run_dir(results_dir: Path, key: str, result: dict[str, Any], repeat: int) -
 
 def _draw_run(run: RunFolder) -> tuple[list[Path], list[str]]:
     """One run's timeline and trajectory (in a worker process, or here): the files, and what failed."""
-    paths, problems = [], []
+    paths = []
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         for draw in (plot_timeline, plot_trajectory):
             if (path := _attempt(draw, run, what=f"{draw.__name__} {run.path}")) is not None:
                 paths.append(path)
-    problems += [str(w.message) for w in caught]
-    return paths, problems
+    return paths, [str(w.message) for w in caught]
 
 
 def _attempt(draw: Callable[..., Path | None], *args: Any, what: str) -> Path | None:
