@@ -296,6 +296,28 @@ def test_read_cap_holds_uncached_reads(session: cg.Session, data_file: Path) -> 
     assert disk.read_back(g) is None
 
 
+def test_group_counts_reads_on_a_fresh_device(session: cg.Session, fresh_device: Path) -> None:
+    """Telemetry's read MB is the group's own counter, right from a machine's first run.
+
+    On cgroup v1 with kernels >= 6.10 that counter stays 0 on a device no
+    throttle rule was ever set on, so a fresh host's uncapped runs read 0 MB
+    (the test failed so before the backend started blk-throttle on every device).
+    """
+    path = fresh_device / "frames.bin"
+    with open(path, "wb") as f:
+        for _ in range(24):
+            f.write(os.urandom(MIB))
+    g = session.group("slam")
+    if not g.has("io" if g.version == 2 else "blkio"):
+        pytest.skip("no io/blkio controller in this session's cgroups")
+    before = g.io_bytes().read
+    _, from_disk = read_rate(g, path)
+    counted = g.io_bytes().read - before
+    print(f"\n{from_disk / MIB:.1f} MB read from {fresh_device}'s device, {counted / MIB:.1f} MB counted by the group")
+    assert from_disk >= 0.9 * path.stat().st_size, "the file was still cached: the read did not hit the disk"
+    assert counted >= 0.9 * from_disk, f"the group counted {counted} bytes of the {from_disk} read from disk"
+
+
 def test_write_cap_binds_direct_writes(session: cg.Session, tmp_path: Path) -> None:
     """Direct I/O is throttled on both versions; buffered writes escape a v1 cap (see DiskIOCap)."""
     path = tmp_path / "out.bin"

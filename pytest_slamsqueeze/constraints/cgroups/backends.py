@@ -45,9 +45,45 @@ def _unescape(s: str) -> str:
     return re.sub(r"\\([0-7]{3})", lambda m: chr(int(m.group(1), 8)), s)
 
 
+def block_devices(sys_block: str = "/sys/block") -> list[tuple[str, str]]:
+    """(``MAJ:MIN``, disk sequence number) of every whole block device the kernel lists.
+
+    The sequence number (kernel 5.15+; "" before) tells a device apart from an
+    earlier one that had the same number (a loop device detached and attached again).
+    """
+    out = []
+    try:
+        names = sorted(os.listdir(sys_block))
+    except OSError:
+        return out
+    for name in names:
+        try:
+            with open(os.path.join(sys_block, name, "dev")) as f:
+                dev = f.read().strip()
+        except OSError:
+            continue
+        try:
+            with open(os.path.join(sys_block, name, "diskseq")) as f:
+                seq = f.read().strip()
+        except OSError:
+            seq = ""
+        out.append((dev, seq))
+    return out
+
+
+# Far above any device's rate: a rule that never throttles, set only to start blk-throttle.
+NEVER_BINDING_BPS = 1 << 62
+
+
 class V1Backend(Backend):
     version = 1
     group_class = V1Group
+    sys_block = "/sys/block"
+
+    def __init__(self, fs: CgroupFS, mounts: dict[str, str], bases: dict[str, str],
+                 controllers: frozenset[str], missing: dict[str, str]) -> None:
+        super().__init__(fs, mounts, bases, controllers, missing)
+        self.armed: set[tuple[str, str]] = set()  # devices whose blk-throttle this process has started
 
     def init_dir(self, parent: str, path: str) -> None:
         # A new v1 cpuset has no cpus and no mems and refuses tasks until given some.
@@ -56,6 +92,32 @@ class V1Backend(Backend):
                 mine = os.path.join(path, name)
                 if self.fs.exists(mine) and not self.fs.read(mine).strip():
                     self.fs.write(mine, self.fs.read(os.path.join(parent, name)).strip())
+        if self.mounts.get("blkio") and path.startswith(self.mounts["blkio"] + os.sep):
+            self.arm_io_accounting(path)
+
+    def arm_io_accounting(self, path: str) -> None:
+        """Make the blkio counters count on every block device, so telemetry's read/written MB are real.
+
+        Since kernel 6.10 blk-throttle starts on a device's queue only when a
+        throttle rule is first set on it; until then every group's
+        ``blkio.throttle.io_service_bytes`` stays 0 for that device, so a fresh
+        machine's first uncapped runs reported 0 MB read. Setting a rule that
+        never binds and removing it at once starts it for good (until the
+        device goes away). Done in a group of ours before it holds a process,
+        once per device per process; a device that refuses (no queue) is skipped.
+        """
+        rule = os.path.join(path, "blkio.throttle.read_bps_device")
+        if not self.fs.exists(rule):
+            return
+        for dev, seq in block_devices(self.sys_block):
+            if (dev, seq) in self.armed:
+                continue
+            self.armed.add((dev, seq))
+            try:
+                self.fs.write(rule, f"{dev} {NEVER_BINDING_BPS}")
+                self.fs.write(rule, f"{dev} 0")
+            except OSError:
+                continue
 
 
 class V2Backend(Backend):
