@@ -277,9 +277,9 @@ def test_e5_2_only_orbslam3_stereo_loses_accuracy():
 
 # -- E6 ----------------------------------------------------------------------------------------
 def e6_run(squeeze_rx: float = 20, released_rx: float = 85, posed: float = 99, reset: bool = True,
-           saved_clean: int | None = 0) -> dict[str, Any]:
+           saved_clean: int | None = 0, clean_rx: float = 100) -> dict[str, Any]:
     return {"run_id": "r1", "failure": "map reset: tracking lost at frame 160" if reset else None,
-            "phases": [{"phase": "clean", "frames": 150, "received_pct": 100, "posed_pct": 100,
+            "phases": [{"phase": "clean", "frames": 150, "received_pct": clean_rx, "posed_pct": 100,
                         "saved_poses": saved_clean},
                        {"phase": "squeeze", "frames": 100, "received_pct": squeeze_rx, "posed_pct": 50},
                        {"phase": "released", "frames": 250, "received_pct": released_rx, "posed_pct": posed}]}
@@ -295,6 +295,19 @@ def test_e6_1_not_reproduced_without_a_reset_or_when_the_saved_file_keeps_the_cl
         == fd.NOT_REPRODUCED
     assert one([cell("E6", "e6", run_results=[e6_run(saved_clean=150)])], "E6.1").verdict == fd.NOT_REPRODUCED
     assert one([cell("E6", "e6", run_results=[e6_run(squeeze_rx=90)])], "E6.1").verdict == fd.NOT_REPRODUCED
+    o = one([cell("E6", "e6", run_results=[e6_run(saved_clean=150)])], "E6.1")
+    assert o.reason == ("the squeeze held back most frames in 1 of 1 runs; the released phase received >= 70 % and "
+                        "posed >= 90 % in 1 of 1; 1 of 1 reset the map, 1 of them kept clean-phase poses")
+
+
+def test_e6_1_says_when_the_system_is_slower_than_the_camera_even_in_the_clean_phase():
+    """This host's ORB-SLAM3 took 70 ms a frame against a 50 ms camera: no phase could receive 70 %."""
+    o = one([cell("E6", "e6", run_results=[e6_run(clean_rx=43, released_rx=47, reset=False, saved_clean=65)])],
+            "E6.1")
+    assert o.verdict == fd.NOT_REPRODUCED
+    assert o.reason == ("the squeeze held back most frames in 1 of 1 runs; the released phase received >= 70 % and "
+                        "posed >= 90 % in 0 of 1 (the clean phase itself received 43-43 %: the system is slower than "
+                        "the camera here even unconstrained); 0 of 1 reset the map")
 
 
 def test_e6_1_not_decidable_without_the_three_phases():
@@ -352,11 +365,12 @@ def test_phase_table_counts_the_saved_trajectory_per_phase():
 
 
 def test_a_busy_host_is_said_above_the_findings(tmp_path):
-    busy = fd.Context(host_cores=2, load_15min=17.5)
-    assert "load average 17.5 on 2 cores" in busy.busy()
-    assert fd.Context(host_cores=2, load_15min=1.2).busy() is None
+    busy = fd.Context(host_cores=2, not_quiet_runs=3, checked_runs=72)
+    assert busy.busy().startswith("3 of 72 runs carried the quiet-host warning")
+    # no run disturbed, however high the load the session's own runs and workloads made: no caveat
+    assert fd.Context(host_cores=2, not_quiet_runs=0, checked_runs=72).busy() is None
     (tmp_path / "cells").mkdir()
     outcomes = report.write(tmp_path, busy)
-    assert report.render_text(outcomes, busy).splitlines()[1].startswith("caveat: the host was busy")
-    assert "Caveat: the host was busy" in (tmp_path / "findings.md").read_text()
-    assert json.loads((tmp_path / "findings.json").read_text())["caveat"].startswith("the host was busy")
+    assert report.render_text(outcomes, busy).splitlines()[1].startswith("caveat: 3 of 72 runs")
+    assert "Caveat: 3 of 72 runs" in (tmp_path / "findings.md").read_text()
+    assert json.loads((tmp_path / "findings.json").read_text())["caveat"].startswith("3 of 72 runs")

@@ -90,14 +90,21 @@ class Context:
     missing: dict[str, str] = field(default_factory=dict)  # system -> why it is not installed
     gpu_systems: tuple[str, ...] = ()  # systems that compute on the GPU
     gpu_reason: str = ""  # why there is no GPU
-    load_15min: float | None = None  # the host's load average over the session's last 15 minutes
+    not_quiet_runs: int = 0  # runs the quiet-host check marked (CPU used outside the run's groups, or steal)
+    checked_runs: int = 0  # runs the findings' cells hold
 
     def busy(self) -> str | None:
-        """A caveat when the host was busier than its cores: timing findings then measure the contention too."""
-        if self.load_15min is None or not self.host_cores or self.load_15min <= self.host_cores:
+        """A caveat when runs carried the quiet-host warning: their timing then measures others' contention too.
+
+        Taken from each run's own check, not the load average: the load counts
+        the session's own threads and workloads (E2's stress-ng workers), so on
+        a 2-core host it exceeds the cores during any busy but undisturbed session.
+        """
+        if not self.not_quiet_runs:
             return None
-        return (f"the host was busy (load average {self.load_15min:.1f} on {self.host_cores} cores over the last "
-                "15 minutes): frame loss, CPU use and tracking failures include other programs' contention")
+        return (f"{self.not_quiet_runs} of {self.checked_runs} runs carried the quiet-host warning (other programs "
+                "used CPU beside the run, or the VM's host stole it): their frame loss, CPU use and tracking "
+                "failures include that contention")
     skips: dict[str, list[str]] = field(default_factory=dict)  # experiment -> the skip reasons of its points
 
     def to_dict(self) -> dict[str, Any]:
@@ -615,7 +622,8 @@ def check_e6_1(view: View, ctx: Context) -> tuple[str, list[str], str | None]:
     Reproduced when all hold and at least one run reset its map (the paper: five of six)."""
     if reason := _not_run(view, ctx, "E6", "suites/e6_recovery.py"):
         return UNDECIDABLE, [], reason
-    lines, ok, resets, total = [], True, 0, 0
+    lines, resets, total = [], 0, 0
+    squeezed, recovered, kept_past, clean_received = 0, 0, 0, []
     for row, cols in sorted(view.rows("E6").items()):
         for label, c in cols.items():
             for r in runs(c):
@@ -627,9 +635,10 @@ def check_e6_1(view: View, ctx: Context) -> tuple[str, list[str], str | None]:
                 reset = "map reset" in (r.get("failure") or "")
                 resets += reset
                 saved_clean = clean.get("saved_poses")
-                good = ((sq.get("received_pct") or 0) < 50 and (rel.get("received_pct") or 0) >= 70
-                        and (rel.get("posed_pct") or 0) >= 90 and (not reset or saved_clean == 0))
-                ok &= good
+                squeezed += (sq.get("received_pct") or 0) < 50
+                recovered += (rel.get("received_pct") or 0) >= 70 and (rel.get("posed_pct") or 0) >= 90
+                kept_past += reset and saved_clean != 0
+                clean_received.append(clean.get("received_pct") or 0)
                 lines.append(f"{row} {r.get('run_id')}: squeeze {_f(sq.get('received_pct'), '.0f')} % received; "
                              f"released {_f(rel.get('received_pct'), '.0f')} % received, "
                              f"{_f(rel.get('posed_pct'), '.0f')} % posed; "
@@ -637,10 +646,16 @@ def check_e6_1(view: View, ctx: Context) -> tuple[str, list[str], str | None]:
                              f"{'?' if saved_clean is None else saved_clean} of {clean.get('frames')} frames")
     if not total:
         return UNDECIDABLE, lines, "no E6 run with the clean, squeeze and released phases"
-    if ok and resets:
+    if squeezed == total and recovered == total and not kept_past and resets:
         return REPRODUCED, lines, f"{resets} of {total} runs reset the map and lost the clean phase's poses"
-    return NOT_REPRODUCED, lines, (f"{resets} of {total} runs reset the map" if ok else
-                                   "a run did not show the squeeze, the recovery or the lost poses")
+    parts = [f"the squeeze held back most frames in {squeezed} of {total} runs",
+             f"the released phase received >= 70 % and posed >= 90 % in {recovered} of {total}"]
+    if recovered < total and max(clean_received) < 70:
+        parts[-1] += (f" (the clean phase itself received {min(clean_received):.0f}-{max(clean_received):.0f} %: "
+                      "the system is slower than the camera here even unconstrained)")
+    parts.append(f"{resets} of {total} reset the map" + (f", {kept_past} of them kept clean-phase poses"
+                                                          if kept_past else ""))
+    return NOT_REPRODUCED, lines, "; ".join(parts)
 
 
 FINDINGS: list[Finding] = [
