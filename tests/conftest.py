@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
-from typing import Iterator
+from typing import Any, Callable, Iterator
 
 import pytest
 
 from pytest_slamsqueeze.constraints import cgroups as cg
+from pytest_slamsqueeze.core.spec import DatasetSpec, DeadlineSpec, RunSpec, SystemSpec
 from pytest_slamsqueeze.run.build import default_cache
 
 # The sessions tests start (pytester moves HOME) would each render the embedded sequence and train a vocabulary
@@ -26,6 +27,34 @@ os.environ.setdefault("SLAMSQUEEZE_CACHE", str(SQUEEZE_CACHE))
 def build_cache() -> Path:
     """Where the built systems are (the user's cache, or SLAMSQUEEZE_CACHE as set before the tests)."""
     return Path(os.environ["SLAMSQUEEZE_TEST_BUILD_CACHE"])
+
+
+@pytest.fixture
+def native_start(build_cache: Path, tmp_path: Path) -> Callable[..., tuple[RunSpec, Any]]:
+    """A built native system's run of the embedded sequence's first frames, stereo-inertial, no deadline.
+
+    Returns ``make(system_class, run_id, frames=60) -> (spec, RunContext)``; the test skips where the
+    system is not built.
+    """
+    from pytest_slamsqueeze.datasets import open_dataset
+    from pytest_slamsqueeze.datasets.synthetic import ensure_rendered
+    from pytest_slamsqueeze.run.orchestrator import RunContext
+
+    def make(system: Any, run_id: str, frames: int = 60) -> tuple[RunSpec, Any]:
+        reason = system.missing(build_cache)
+        if reason:
+            pytest.skip(reason)
+        root = ensure_rendered(build_cache / "synthetic" / "embedded-seed0-500", frames=500, seed=0)
+        seq = open_dataset("synthetic", root)
+        selected = seq.select(0, frames)
+        options = system().prepare(seq, selected, "stereo-inertial", build_cache)
+        spec = RunSpec(run_id=run_id, system=SystemSpec(system.name, "stereo-inertial", options=options,
+                                                        runner=system.runner(build_cache)),
+                       dataset=DatasetSpec("synthetic", str(root), count=frames),
+                       deadline=DeadlineSpec(enabled=False), out_dir=str(tmp_path / run_id), timeout_s=300.0)
+        return spec, RunContext(seq, selected)
+
+    return make
 
 
 @pytest.fixture(scope="session")

@@ -12,11 +12,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pytest_slamsqueeze.core.spec import DatasetSpec, DeadlineSpec, RunSpec, SystemSpec
 from pytest_slamsqueeze.datasets import open_dataset
 from pytest_slamsqueeze.datasets.base import read_opencv_yaml
 from pytest_slamsqueeze.run.adapter import load_adapter, missing_for
-from pytest_slamsqueeze.run.orchestrator import Orchestrator, RunContext
+from pytest_slamsqueeze.run.orchestrator import Orchestrator
 from pytest_slamsqueeze.systems.okvis2 import settings
 from pytest_slamsqueeze.systems.okvis2.adapter import LIBRARY, RUNNER, Okvis2
 
@@ -83,32 +82,19 @@ def test_okvis2_is_registered_and_says_how_to_build_it(tmp_path):
                                            / "okvis2_runner")]
 
 
-def test_okvis2_tracks_the_start_of_the_synthetic_sequence(tmp_path, build_cache):
+def test_okvis2_tracks_the_start_of_the_synthetic_sequence(tmp_path, native_start):
     """A real run, when OKVIS2 is built: 60 frames without a deadline, every one posed after start-up."""
-    from pytest_slamsqueeze.datasets.synthetic import ensure_rendered
-
-    cache = build_cache
-    reason = Okvis2.missing(cache)
-    if reason:
-        pytest.skip(reason)
-    root = ensure_rendered(cache / "synthetic" / "embedded-seed0-500", frames=500, seed=0)
-    seq = open_dataset("synthetic", root)
-    frames = seq.select(0, 60)
-    options = Okvis2().prepare(seq, frames, "stereo-inertial", cache)
-    spec = RunSpec(run_id="okvis2", system=SystemSpec("okvis2", "stereo-inertial", options=options,
-                                                      runner=Okvis2.runner(cache)),
-                   dataset=DatasetSpec("synthetic", str(root), count=60), deadline=DeadlineSpec(enabled=False),
-                   out_dir=str(tmp_path / "run"), timeout_s=300.0)
-    result = Orchestrator(None).execute(spec, RunContext(seq, frames))
+    spec, context = native_start(Okvis2, "okvis2")
+    result = Orchestrator(None).execute(spec, context)
     assert result.outcome == "succeeded", result.failure
     assert result.poses >= 55 and result.ate_m is not None and result.ate_m < 0.02, (result.poses, result.ate_m)
     seen = result.system_info["max_speed_mps_seen"]
     assert 0.05 < seen < 5, seen  # the sequence's camera moves at up to ~0.6 m/s
 
     # the divergence guard, given a limit the true motion exceeds, fails the run and names the frame and speed
-    options["max_speed_mps"] = seen / 2
+    spec.system.options["max_speed_mps"] = seen / 2
     spec.out_dir, spec.run_id = str(tmp_path / "guard"), "okvis2-guard"
-    guarded = Orchestrator(None).execute(spec, RunContext(seq, frames))
+    guarded = Orchestrator(None).execute(spec, context)
     assert guarded.outcome == "failed"
     assert re.fullmatch(r"diverged at frame \d+: OKVIS2's speed estimate [\d.]+ m/s > [\d.]+ m/s", guarded.failure), \
         guarded.failure

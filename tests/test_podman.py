@@ -257,32 +257,22 @@ def test_a_killed_sessions_container_and_groups_are_reaped(ready, synthetic, tmp
 
 
 @pytest.mark.parametrize("name, min_poses", [("okvis2", 55), ("openvins", 10)])
-def test_a_native_system_tracks_in_its_own_image(name, min_poses, ready, session, tmp_path, build_cache):
+def test_a_native_system_tracks_in_its_own_image(name, min_poses, ready, session, tmp_path, native_start):
     """OKVIS2 and OpenVINS, host-built, in the images that hold only the libraries they link: 60 frames of the
     embedded sequence tracked (OpenVINS initialises after its 2 s window: 14 poses), and nothing the runner links
     missing."""
-    from pytest_slamsqueeze.datasets.synthetic import ensure_rendered
-
     system = load_adapter(name)
-    cache = build_cache
-    reason = system.missing(cache) or images.status(name)
+    reason = images.status(name)
     if reason:
         pytest.skip(reason)
-    runner = system.runner(cache)
+    spec, context = native_start(system, f"{os.getpid()}-{name}")
+    runner = spec.system.runner
     build = str(Path(runner[0]).parents[1])
     ldd = subprocess.run(["podman", "run", "--rm", "--network", "none", "-v", f"{build}:{build}:ro",
                           podman.image_for(system), "ldd", runner[0]], capture_output=True, text=True, timeout=120)
     assert ldd.returncode == 0 and "not found" not in ldd.stdout, ldd.stdout + ldd.stderr
-    root = ensure_rendered(cache / "synthetic" / "embedded-seed0-500", frames=500, seed=0)
-    seq = open_dataset("synthetic", root)
-    frames = seq.select(0, 60)
-    options = system().prepare(seq, frames, "stereo-inertial", cache)
-    spec = RunSpec(run_id=f"{os.getpid()}-{name}", system=SystemSpec(name, "stereo-inertial", options=options,
-                                                                     runner=runner),
-                   dataset=DatasetSpec("synthetic", str(root), count=60), deadline=DeadlineSpec(enabled=False),
-                   out_dir=str(tmp_path / name), timeout_s=300.0)
     runtime = podman.PodmanRuntime(session.id, lambda s: podman.image_for(system), tmp_path / "cache")
-    r = Orchestrator(session, runtime=runtime).execute(spec, RunContext(seq, frames))
+    r = Orchestrator(session, runtime=runtime).execute(spec, context)
     assert r.outcome == "succeeded", r.failure
     assert r.labels["runtime"] == "podman" and r.delivered == 60 and r.poses >= min_poses, (r.delivered, r.poses)
     assert r.ate_m is not None and r.ate_m < 0.05
