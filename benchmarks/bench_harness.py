@@ -11,11 +11,12 @@ with no deadline, each in a fresh process:
            per frame, ``deliver`` -> ``done`` in events.csv (the same read +
            track, plus whatever the runner does around them).
 
-They alternate (bare, harness, bare, harness, ...) so drift on a shared
-machine hits both. Printed: mean and median ms per frame of each, the ratios
-harness / bare, and the start-up of each (process start to the system ready
-for its first frame: spawn, imports, adapter start with vocabulary and
-settings load).
+They alternate, and swap which goes first each round (bare, harness,
+harness, bare, ...), so drift on a shared machine hits both alike. Printed:
+mean and median ms per frame of each, the ratios harness / bare (pooled, and
+the median of the per-round ratios, which one disturbed round cannot move
+much), and the start-up of each (process start to the system ready for its
+first frame: spawn, imports, adapter start with vocabulary and settings load).
 
 usage: python benchmarks/bench_harness.py [--frames N] [--rounds R] [--json OUT]
 """
@@ -126,12 +127,13 @@ def main() -> int:
                                          "sensor": args.sensor, "options": options}))
         # the host-wide run lock the sessions take: no run of theirs beside ours
         lock = contextlib.nullcontext() if args.no_lock else filelock.FileLock(cache / "run.lock")
+        run = {"bare": lambda r: run_bare(spec_path, Path(tmp) / f"bare{r}.json"),
+               "harness": lambda r: run_harness(seq, frames, args.sensor, options, Path(tmp) / f"harness{r}")}
         for r in range(args.rounds):
-            with lock:
-                rows["bare"].append(run_bare(spec_path, Path(tmp) / f"bare{r}.json"))
-            with lock:
-                rows["harness"].append(run_harness(seq, frames, args.sensor, options, Path(tmp) / f"harness{r}"))
-            for name in [n for n in rows if rows[n]]:
+            for name in (("bare", "harness") if r % 2 == 0 else ("harness", "bare")):
+                with lock:
+                    rows[name].append(run[name](r))
+            for name in rows:
                 m, md = stats(rows[name][-1]["per_frame_s"])
                 print(f"round {r + 1} {name:<8} mean {m:6.2f} ms  median {md:6.2f} ms  "
                       f"start-up {rows[name][-1]['startup_s']:.2f} s", flush=True)
@@ -142,11 +144,19 @@ def main() -> int:
     print(f"ORB-SLAM3 {args.sensor} on {kind}:{Path(path).name}, {len(frames)} frames x {args.rounds} rounds each")
     print(f"bare loop   mean {bm:.2f} ms/frame  median {bmd:.2f}  start-up {bs:.2f} s")
     print(f"harness     mean {hm:.2f} ms/frame  median {hmd:.2f}  start-up {hs:.2f} s")
+    per_round = [(stats(h["per_frame_s"])[0] / stats(b["per_frame_s"])[0],
+                  stats(h["per_frame_s"])[1] / stats(b["per_frame_s"])[1]) for b, h in zip(rows["bare"], rows["harness"])]
+    rm, rmd = statistics.median(r[0] for r in per_round), statistics.median(r[1] for r in per_round)
     print(f"ratio harness/bare: mean {hm / bm:.3f}  median {hmd / bmd:.3f}  start-up {hs / bs:.3f}")
+    print("per round (mean, median): " + "  ".join(f"{a:.3f}/{b:.3f}" for a, b in per_round))
+    print(f"median of the per-round ratios: mean {rm:.3f}  median {rmd:.3f}")
     if args.json:
         args.json.write_text(json.dumps({"bare_mean_ms": bm, "bare_median_ms": bmd, "harness_mean_ms": hm,
                                          "harness_median_ms": hmd, "ratio_mean": hm / bm, "ratio_median": hmd / bmd,
-                                         "bare_startup_s": bs, "harness_startup_s": hs}, indent=2))
+                                         "bare_startup_s": bs, "harness_startup_s": hs,
+                                         "per_round_ratio_mean": [r[0] for r in per_round],
+                                         "per_round_ratio_median": [r[1] for r in per_round],
+                                         "round_median_ratio_mean": rm, "round_median_ratio_median": rmd}, indent=2))
     return 0
 
 
