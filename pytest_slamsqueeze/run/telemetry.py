@@ -119,17 +119,28 @@ class ProcessTree:
         read: int = 0
         written: int = 0
 
+    # A sample reads CPU, memory and I/O one after another, and finding the children walks all of /proc
+    # (2.5 ms of CPU with 72 processes on the 2-core dev host): one walk serves one sample's reads, not
+    # three (7 % of a core at the default 100 ms interval, taken from the system being measured).
+    FRESH_S = 0.02
+
     def __init__(self, pid: int) -> None:
         import psutil
 
         self._root = psutil.Process(pid)
         self._psutil = psutil
+        self._cached: tuple[float, list[Any]] = (-1.0, [])
 
     def _procs(self) -> list[Any]:
+        now = time.monotonic()
+        if now - self._cached[0] < self.FRESH_S:
+            return self._cached[1]
         try:
-            return [self._root, *self._root.children(recursive=True)]
+            procs = [self._root, *self._root.children(recursive=True)]
         except self._psutil.Error:
-            return []
+            procs = []
+        self._cached = (now, procs)
+        return procs
 
     def cpu_usage_ns(self) -> int:
         total = 0.0
