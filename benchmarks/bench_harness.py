@@ -71,7 +71,18 @@ def run_bare(spec_path: Path, out: Path) -> dict:
     return json.loads(out.read_text())
 
 
-def run_harness(seq, frames, sensor: str, options: dict, out: Path) -> dict:
+def run_harness(seq, frames, sensor: str, options: dict, out: Path, cgroups=None) -> dict:
+    """One run as a test runs it (in a cgroup where the host has them), and what the harness itself cost.
+
+    Beside the system's per-frame time (deliver -> done, which also holds the
+    frame's read), two costs that belong to the harness alone, free of the
+    system's run-to-run noise: the CPU this (the orchestrator's) process used
+    while the system tracked (its polling and telemetry, in cores and against
+    the system's own CPU use), and the runner's own time between one frame's
+    done and the next frame's deliver (logging, the pose line, the iterator).
+    """
+    import os
+
     from pytest_slamsqueeze.core.spec import DatasetSpec, DeadlineSpec, Phase, RunSpec, SystemSpec
     from pytest_slamsqueeze.evaluation.results import read_events
     from pytest_slamsqueeze.run.orchestrator import Orchestrator, RunContext
@@ -80,13 +91,39 @@ def run_harness(seq, frames, sensor: str, options: dict, out: Path) -> dict:
                    dataset=DatasetSpec(seq.kind, str(seq.root), count=len(frames)),
                    deadline=DeadlineSpec(enabled=False, rate_hz=seq.calibration().rate_hz), out_dir=str(out),
                    phases=[Phase(caps={})], timeout_s=1800.0)
+    marks: list[tuple[float, float]] = []  # (monotonic, this process's CPU s) while frames flow
+
+    def on_progress(_spec, progress, _elapsed) -> None:
+        if progress.last_delivered >= 0:
+            t = os.times()
+            marks.append((time.monotonic(), t.user + t.system))
+
+    orchestrator = Orchestrator(cgroups)
+    orchestrator.on_progress = on_progress
     spawned = time.monotonic()
-    result = Orchestrator(None).execute(spec, RunContext(seq, frames))
+    result = orchestrator.execute(spec, RunContext(seq, frames))
     if not result.succeeded:
         raise SystemExit(f"harness run failed: {result.failure}")
     ev = read_events(out / "events.csv")
-    times = [ev.done[i]["t"] - ev.delivered[i]["t"] for i in sorted(ev.delivered) if i in ev.done]
-    return {"startup_s": (ev.ready or spawned) - spawned, "per_frame_s": times, "wall_s": result.wall_s}
+    order = sorted(i for i in ev.delivered if i in ev.done)
+    times = [ev.done[i]["t"] - ev.delivered[i]["t"] for i in order]
+    gaps = [ev.delivered[b]["t"] - ev.done[a]["t"] for a, b in zip(order, order[1:])]
+    span = marks[-1][0] - marks[0][0] if len(marks) > 1 else 0.0
+    harness_cores = (marks[-1][1] - marks[0][1]) / span if span > 0 else None
+    return {"startup_s": (ev.ready or spawned) - spawned, "per_frame_s": times, "wall_s": result.wall_s,
+            "gap_s": gaps, "harness_cores": harness_cores, "system_cores": result.cpu_mean_cores,
+            "cgroup": cgroups is not None}
+
+
+def cgroup_session():
+    """A cgroup session as the plugin opens one (root, cgroups present), else None: runs then go uncontained."""
+    try:
+        from pytest_slamsqueeze.constraints import cgroups as cg
+
+        return cg.Session(cg.detect(), register_atexit=True)
+    except Exception as exc:  # no root, no cgroups: the orchestrator falls back to psutil telemetry
+        print(f"no cgroup session ({exc}); the harness runs without one", file=sys.stderr)
+        return None
 
 
 def stats(per_frame: list[float]) -> tuple[float, float]:
@@ -127,8 +164,10 @@ def main() -> int:
                                          "sensor": args.sensor, "options": options}))
         # the host-wide run lock the sessions take: no run of theirs beside ours
         lock = contextlib.nullcontext() if args.no_lock else filelock.FileLock(cache / "run.lock")
+        cgroups = cgroup_session()
         run = {"bare": lambda r: run_bare(spec_path, Path(tmp) / f"bare{r}.json"),
-               "harness": lambda r: run_harness(seq, frames, args.sensor, options, Path(tmp) / f"harness{r}")}
+               "harness": lambda r: run_harness(seq, frames, args.sensor, options, Path(tmp) / f"harness{r}",
+                                                cgroups)}
         for r in range(args.rounds):
             for name in (("bare", "harness") if r % 2 == 0 else ("harness", "bare")):
                 with lock:
@@ -137,6 +176,8 @@ def main() -> int:
                 m, md = stats(rows[name][-1]["per_frame_s"])
                 print(f"round {r + 1} {name:<8} mean {m:6.2f} ms  median {md:6.2f} ms  "
                       f"start-up {rows[name][-1]['startup_s']:.2f} s", flush=True)
+        if cgroups is not None:
+            cgroups.close()
     pooled = {k: [t for row in v for t in row["per_frame_s"]] for k, v in rows.items()}
     (bm, bmd), (hm, hmd) = stats(pooled["bare"]), stats(pooled["harness"])
     bs = statistics.fmean(r["startup_s"] for r in rows["bare"])
@@ -150,13 +191,25 @@ def main() -> int:
     print(f"ratio harness/bare: mean {hm / bm:.3f}  median {hmd / bmd:.3f}  start-up {hs / bs:.3f}")
     print("per round (mean, median): " + "  ".join(f"{a:.3f}/{b:.3f}" for a, b in per_round))
     print(f"median of the per-round ratios: mean {rm:.3f}  median {rmd:.3f}")
+    h = rows["harness"]
+    gap_ms = 1000 * statistics.fmean(g for row in h for g in row["gap_s"])
+    hc = [row["harness_cores"] for row in h if row["harness_cores"] is not None]
+    sc = [row["system_cores"] for row in h if row["system_cores"]]
+    share = statistics.fmean(hc) / statistics.fmean(sc) if hc and sc else None
+    print(f"harness itself ({'in a cgroup' if h[0]['cgroup'] else 'no cgroups: psutil telemetry'}): "
+          f"runner {gap_ms:.3f} ms between frames ({gap_ms / hm:.2%} of a frame); orchestrator "
+          f"{statistics.fmean(hc) if hc else float('nan'):.4f} cores while the system used "
+          f"{statistics.fmean(sc) if sc else float('nan'):.3f}"
+          + (f" ({share:.2%} of the system's CPU)" if share is not None else ""))
     if args.json:
         args.json.write_text(json.dumps({"bare_mean_ms": bm, "bare_median_ms": bmd, "harness_mean_ms": hm,
                                          "harness_median_ms": hmd, "ratio_mean": hm / bm, "ratio_median": hmd / bmd,
                                          "bare_startup_s": bs, "harness_startup_s": hs,
                                          "per_round_ratio_mean": [r[0] for r in per_round],
                                          "per_round_ratio_median": [r[1] for r in per_round],
-                                         "round_median_ratio_mean": rm, "round_median_ratio_median": rmd}, indent=2))
+                                         "round_median_ratio_mean": rm, "round_median_ratio_median": rmd,
+                                         "runner_gap_ms": gap_ms, "orchestrator_cores": hc, "system_cores": sc,
+                                         "orchestrator_share_of_system_cpu": share}, indent=2))
     return 0
 
 
