@@ -369,8 +369,15 @@ def test_a_busy_host_is_said_above_the_findings(tmp_path):
     assert busy.busy().startswith("3 of 72 runs carried the quiet-host warning")
     # no run disturbed, however high the load the session's own runs and workloads made: no caveat
     assert fd.Context(host_cores=2, not_quiet_runs=0, checked_runs=72).busy() is None
+    # write counts the marked runs in the cells it evaluates, into the caller's context
     (tmp_path / "cells").mkdir()
-    outcomes = report.write(tmp_path, busy)
-    assert report.render_text(outcomes, busy).splitlines()[1].startswith("caveat: 3 of 72 runs")
-    assert "Caveat: 3 of 72 runs" in (tmp_path / "findings.md").read_text()
-    assert json.loads((tmp_path / "findings.json").read_text())["caveat"].startswith("3 of 72 runs")
+    marked = {"warnings": ["host not quiet: 6.0 % CPU steal (threshold 5 %)"]}
+    for k, warnings in enumerate([[marked, marked, {"warnings": []}], [marked, {}]]):
+        c = cell("E1", f"col{k}", run_results=warnings)
+        (tmp_path / "cells" / f"c{k}.json").write_text(json.dumps(c))
+    ctx = fd.Context(host_cores=2)
+    outcomes = report.write(tmp_path, ctx)
+    assert (ctx.not_quiet_runs, ctx.checked_runs) == (3, 5)
+    assert report.render_text(outcomes, ctx).splitlines()[1].startswith("caveat: 3 of 5 runs")
+    assert "Caveat: 3 of 5 runs" in (tmp_path / "findings.md").read_text()
+    assert json.loads((tmp_path / "findings.json").read_text())["caveat"].startswith("3 of 5 runs")

@@ -90,8 +90,10 @@ class Context:
     missing: dict[str, str] = field(default_factory=dict)  # system -> why it is not installed
     gpu_systems: tuple[str, ...] = ()  # systems that compute on the GPU
     gpu_reason: str = ""  # why there is no GPU
-    not_quiet_runs: int = 0  # runs the quiet-host check marked (CPU used outside the run's groups, or steal)
-    checked_runs: int = 0  # runs the findings' cells hold
+    # runs the quiet-host check marked (CPU used outside the run's groups, or steal), of the cells' runs;
+    # reporting.findings.write counts them from the cells it evaluates
+    not_quiet_runs: int = 0
+    checked_runs: int = 0
 
     def busy(self) -> str | None:
         """A caveat when runs carried the quiet-host warning: their timing then measures others' contention too.

@@ -22,6 +22,7 @@ from pytest_slamsqueeze.evaluation.findings import (
     evaluate,
 )
 from pytest_slamsqueeze.reporting.tables import load_cells
+from pytest_slamsqueeze.run.watch import NOT_QUIET
 
 MARK = {REPRODUCED: "reproduced", NOT_REPRODUCED: "NOT reproduced", UNDECIDABLE: "not decidable"}
 
@@ -64,16 +65,28 @@ def _md(s: str) -> str:
 
 
 def write(results_dir: Path, ctx: Context | None = None) -> list[Outcome]:
-    """Evaluate on ``results_dir/cells``; write findings.md and findings.json; return the outcomes."""
+    """Evaluate on ``results_dir/cells``; write findings.md and findings.json; return the outcomes.
+
+    The caveat's counts of runs the quiet-host check marked are taken here, from the very cells
+    evaluated, into ``ctx`` (the caller's object, so what it renders afterwards says the same).
+    """
     results_dir = Path(results_dir)
     if ctx is None:
         ctx = stored_context(results_dir)
-    outcomes = evaluate(load_cells(results_dir), ctx)
+    cells = load_cells(results_dir)
+    ctx.not_quiet_runs, ctx.checked_runs = quiet_counts(cells)
+    outcomes = evaluate(cells, ctx)
     (results_dir / "findings.md").write_text(render_markdown(outcomes, ctx))
     data: dict[str, Any] = {"context": ctx.to_dict(), "summary": counts(outcomes), "caveat": ctx.busy(),
                             "findings": [o.to_dict() for o in outcomes]}
     (results_dir / "findings.json").write_text(json.dumps(data, indent=2, sort_keys=True))
     return outcomes
+
+
+def quiet_counts(cells: list[dict[str, Any]]) -> tuple[int, int]:
+    """(runs with the quiet-host warning, runs) over the cells' runs."""
+    warnings = [r.get("warnings") or [] for c in cells for r in c.get("run_results") or []]
+    return sum(any(str(w).startswith(NOT_QUIET) for w in ws) for ws in warnings), len(warnings)
 
 
 def stored_context(results_dir: Path) -> Context:

@@ -12,7 +12,6 @@ import json
 from typing import TYPE_CHECKING, Any
 
 from pytest_slamsqueeze.run.adapter import known_systems, load_adapter, missing_for
-from pytest_slamsqueeze.run.watch import NOT_QUIET
 
 if TYPE_CHECKING:
     from pytest_slamsqueeze.surface.session import SqueezeSession
@@ -105,12 +104,6 @@ def findings_context(session: SqueezeSession) -> Any:
         skips.setdefault(data.get("experiment", ""), []).append(f"{data.get('system')}: {data.get('reason')}"
                                                                if not str(data.get("reason", "")).startswith(
                                                                    str(data.get("system"))) else data["reason"])
-    from pytest_slamsqueeze.reporting import report
-
     gpu = session.host().gpu_support()
-    run_warnings = [r.get("warnings") or [] for c in report.load_cells(session.results_dir)
-                    for r in c.get("run_results") or []]
-    not_quiet = sum(any(str(w).startswith(NOT_QUIET) for w in ws) for ws in run_warnings)
     return Context(host_cores=available_cores(), gpu=gpu.available, gpu_reason=gpu.reason, missing=missing,
-                   gpu_systems=tuple(gpu_systems), skips=skips, not_quiet_runs=not_quiet,
-                   checked_runs=len(run_warnings))
+                   gpu_systems=tuple(gpu_systems), skips=skips)
