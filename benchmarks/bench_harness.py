@@ -185,8 +185,8 @@ def main() -> int:
     print(f"ORB-SLAM3 {args.sensor} on {kind}:{Path(path).name}, {len(frames)} frames x {args.rounds} rounds each")
     print(f"bare loop   mean {bm:.2f} ms/frame  median {bmd:.2f}  start-up {bs:.2f} s")
     print(f"harness     mean {hm:.2f} ms/frame  median {hmd:.2f}  start-up {hs:.2f} s")
-    per_round = [(stats(h["per_frame_s"])[0] / stats(b["per_frame_s"])[0],
-                  stats(h["per_frame_s"])[1] / stats(b["per_frame_s"])[1]) for b, h in zip(rows["bare"], rows["harness"])]
+    per_round = [tuple(hv / bv for hv, bv in zip(stats(h["per_frame_s"]), stats(b["per_frame_s"])))
+                 for b, h in zip(rows["bare"], rows["harness"])]
     rm, rmd = statistics.median(r[0] for r in per_round), statistics.median(r[1] for r in per_round)
     print(f"ratio harness/bare: mean {hm / bm:.3f}  median {hmd / bmd:.3f}  start-up {hs / bs:.3f}")
     print("per round (mean, median): " + "  ".join(f"{a:.3f}/{b:.3f}" for a, b in per_round))

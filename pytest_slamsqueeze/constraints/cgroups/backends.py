@@ -78,7 +78,6 @@ NEVER_BINDING_BPS = 1 << 62
 class V1Backend(Backend):
     version = 1
     group_class = V1Group
-    sys_block = "/sys/block"
 
     def __init__(self, fs: CgroupFS, mounts: dict[str, str], bases: dict[str, str],
                  controllers: frozenset[str], missing: dict[str, str]) -> None:
@@ -109,7 +108,7 @@ class V1Backend(Backend):
         rule = os.path.join(path, "blkio.throttle.read_bps_device")
         if not self.fs.exists(rule):
             return
-        for dev, seq in block_devices(self.sys_block):
+        for dev, seq in block_devices():
             if (dev, seq) in self.armed:
                 continue
             self.armed.add((dev, seq))
