@@ -178,6 +178,27 @@ def test_write_all_draws_every_kind(results: Path) -> None:
         assert path.stat().st_size > 10_000
 
 
+def test_a_session_draws_only_the_runs_worth_a_look(results: Path) -> None:
+    """--squeeze-plots failed (the default): the failed cell's runs and a succeeded run with a warning get
+    their pair; a clean succeeded run gets none; the metrics plot is always drawn; none draws nothing."""
+    ok, bad = "runs/fakeslam-rgbd-syn-clean", "runs/fakeslam-rgbd-syn-squeeze"
+    cell = json.loads((results / "cells" / "fakeslam-rgbd-syn-clean.json").read_text())
+    cell["run_results"][1]["warnings"] = ["host not quiet: 0.40 cores used outside the run's groups"]
+    (results / "cells" / "fakeslam-rgbd-syn-clean.json").write_text(json.dumps(cell))
+    written = plots.write_all(results, report.load_cells(results), "failed")
+    assert {p.relative_to(results).as_posix() for p in written} == {
+        f"{ok}/r2/timeline.png", f"{ok}/r2/trajectory.png", f"{bad}/r1/timeline.png", f"{bad}/r1/trajectory.png",
+        "plots/E6-synthetic_syn-metrics.png",
+    }
+    assert not (results / ok / "r1" / "timeline.png").exists()
+    assert plots.write_all(results, report.load_cells(results), "none") == []
+    with pytest.raises(ValueError, match="runs_drawn: 'some' is not one of all, failed, none"):
+        plots.write_all(results, [], "some")
+    # the report CLI draws every run later, from the same files
+    assert report.report_main([str(results)]) == 0
+    assert (results / ok / "r1" / "timeline.png").is_file()
+
+
 def test_report_write_all_includes_the_plots(results: Path) -> None:
     written = report.write_all(results)
     assert results / "plots" / "E6-synthetic_syn-metrics.png" in written

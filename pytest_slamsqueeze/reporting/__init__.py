@@ -4,3 +4,7 @@
 
 Imports core, datasets, evaluation and run (for the adapter's alignment rule); never the pytest surface.
 """
+
+# which runs get a timeline and trajectory at a session's end (plots.write_all): here, so the options can
+# check a value without importing matplotlib
+PLOTS = ("all", "failed", "none")

@@ -27,6 +27,7 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any, Callable
 
+from pytest_slamsqueeze.reporting import PLOTS
 from pytest_slamsqueeze.reporting.experiment_plot import plot_experiment, run_points
 from pytest_slamsqueeze.reporting.plotkit import (GAP_FRAMES, RunFolder, counter_rate, frame_interval, pose_gaps,
                                                   read_json, read_telemetry, split_at_gaps, stem, with_breaks)
@@ -105,15 +106,31 @@ def _attempt(draw: Callable[..., Path | None], *args: Any, what: str) -> Path | 
         return None
 
 
-def write_all(results_dir: Path, cells: list[dict[str, Any]]) -> list[Path]:
-    """Every run's timeline and trajectory, and each experiment's metrics, into the results folder.
+def worth_a_look(run: RunFolder) -> bool:
+    """A run someone will open the pictures of: it failed, was invalid, or carries a warning."""
+    r = run.result
+    return r.get("outcome") != "succeeded" or r.get("valid") is False or bool(r.get("warnings"))
 
-    Returns the files written; runs or experiments without the files a plot
-    needs are skipped.
+
+def write_all(results_dir: Path, cells: list[dict[str, Any]], runs_drawn: str = "all") -> list[Path]:
+    """Each experiment's metrics, and the runs' timelines and trajectories, into the results folder.
+
+    ``runs_drawn`` says which runs get their pair: ``all``; ``failed``, only
+    those ``worth_a_look`` (a session's default: the pair costs about a second
+    of CPU per run, 3-4 % of a 25-second run's wall time, after the last test);
+    ``none`` draws nothing, not even the metrics. ``slamsqueeze report DIR``
+    draws the rest later from the same files. Returns the files written; runs
+    or experiments without the files a plot needs are skipped.
     """
+    if runs_drawn not in PLOTS:
+        raise ValueError(f"runs_drawn: {runs_drawn!r} is not one of {', '.join(PLOTS)}")
     results_dir = Path(results_dir)
     written: list[Path] = []
+    if runs_drawn == "none":
+        return written
     runs = find_runs(results_dir, cells)
+    if runs_drawn == "failed":
+        runs = [run for run in runs if worth_a_look(run)]
     jobs = min(len(runs) // RUNS_PER_JOB, len(os.sched_getaffinity(0)))
     if jobs > 1:  # the session's runs are over: its cores are free, and each run's pair takes ~1 s
         with ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
@@ -136,7 +153,7 @@ def write_all(results_dir: Path, cells: list[dict[str, Any]]) -> list[Path]:
 
 
 __all__ = [
-    "GAP_FRAMES", "RunFolder", "caps_steps", "counter_rate", "find_runs", "frame_interval", "plot_experiment",
+    "GAP_FRAMES", "PLOTS", "RunFolder", "caps_steps", "counter_rate", "find_runs", "frame_interval", "plot_experiment",
     "plot_timeline", "plot_trajectory", "pose_gaps", "read_telemetry", "run_points", "split_at_gaps",
-    "trajectory_data", "with_breaks", "write_all",
+    "trajectory_data", "with_breaks", "worth_a_look", "write_all",
 ]

@@ -61,8 +61,9 @@ def phase_table(cells: list[dict[str, Any]]) -> str | None:
     return "Per phase (range over runs):\n" + "\n".join("  " + r for r in rows)
 
 
-def write_all(results_dir: Path, spread: str = "none") -> list[Path]:
-    """results.json, and per experiment table Markdown, CSV and LaTeX; returns the files written."""
+def write_all(results_dir: Path, spread: str = "none", plots_drawn: str = "all") -> list[Path]:
+    """results.json, per experiment table Markdown, CSV and LaTeX, and the plots ``plots_drawn`` names
+    (see plots.write_all); returns the files written."""
     results_dir = Path(results_dir)
     cells = load_cells(results_dir)
     written: list[Path] = []
@@ -80,7 +81,7 @@ def write_all(results_dir: Path, spread: str = "none") -> list[Path]:
             path = out / f"{stem}{suffix}"
             path.write_text(render(table, spread))
             written.append(path)
-    written += plots.write_all(results_dir, cells)
+    written += plots.write_all(results_dir, cells, plots_drawn)
     return written
 
 
@@ -89,6 +90,9 @@ def report_main(argv: list[str]) -> int:
     ap.add_argument("results_dir", type=Path)
     ap.add_argument("--spread", choices=SPREADS, default="none",
                     help="show the spread over repeats: pm = mean±sd, range = min–max (default: none)")
+    ap.add_argument("--plots", choices=plots.PLOTS, default="all",
+                    help="which runs get a timeline and trajectory plot: all (default), failed (those that failed, "
+                         "were invalid or carry a warning) or none (no plots at all)")
     args = ap.parse_args(argv)
     if not (args.results_dir / "cells").is_dir():
         print(f"slamsqueeze report: {args.results_dir} has no cells/ folder (not a session results folder)",
@@ -104,7 +108,7 @@ def report_main(argv: list[str]) -> int:
 
     outcomes = findings.write(args.results_dir)  # with the host context the session stored
     print(findings.render_text(outcomes, findings.stored_context(args.results_dir)) + "\n")
-    for path in write_all(args.results_dir, args.spread) + [args.results_dir / "findings.md",
+    for path in write_all(args.results_dir, args.spread, args.plots) + [args.results_dir / "findings.md",
                                                             args.results_dir / "findings.json"]:
         print(f"wrote {path}")
     return 0

@@ -121,6 +121,14 @@ def _spread(s: str) -> str:
     return s
 
 
+def _plots(s: str) -> str:
+    from pytest_slamsqueeze.reporting import PLOTS
+
+    if s not in PLOTS:
+        raise ValueError(f"must be one of {', '.join(PLOTS)}")
+    return s
+
+
 def _tolerances(s: str) -> dict[str, float]:
     """``loss=5,ate=0.01,ate%=20,spread=3,ate<0.05``: see evaluation/baseline.py."""
     from pytest_slamsqueeze.evaluation.baseline import parse_tolerance
@@ -180,6 +188,9 @@ OPTIONS = [
            type=_bool, flag=True),
     Option("spread", "spread over repeats in the tables: pm (mean±sd), range (min–max) or none", default="none",
            type=_spread),
+    Option("plots", "per-run timeline and trajectory plots at the session's end: all, failed (only runs that "
+           "failed, were invalid or carry a warning; about 1 s of CPU per run saved) or none (no plots); "
+           "`slamsqueeze report DIR` draws them later", default="failed", type=_plots),
     Option("runtime", "where the runner runs: local (a process in the run's cgroup) or podman (a container in "
            "it; images from `slamsqueeze containers build`)", default="local", type=runtime),
     Option("cpusets", "with pytest-xdist: give each worker its own cores instead of serialising runs",

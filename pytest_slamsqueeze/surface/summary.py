@@ -27,7 +27,7 @@ def terminal_summary(session: SqueezeSession, tr: Any) -> None:
         return
     from pytest_slamsqueeze.reporting import report
 
-    written = report.write_all(session.results_dir, session.settings["spread"])
+    written = report.write_all(session.results_dir, session.settings["spread"], session.settings["plots"])
     tr.section("slamsqueeze results")
     cells = report.load_cells(session.results_dir)
     for table in report.tables(cells):
