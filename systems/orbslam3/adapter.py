@@ -18,9 +18,8 @@ import os
 import signal
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import filelock
 import numpy as np
 
 from pytest_slamsqueeze.core.files import content_file
@@ -30,6 +29,9 @@ from pytest_slamsqueeze.core.trajectory import Trajectory, quat_wxyz_to_rotation
 
 from . import settings as settings_mod
 from . import vocabulary
+
+if TYPE_CHECKING:
+    import filelock
 
 TRACKING = ("OK", "OK_KLT", "RECENTLY_LOST")  # states in which the active map has keyframes
 SENSOR_NAMES = {
@@ -285,6 +287,8 @@ def training_images(sequence: Sequence, selection: list[FrameRef], cache_dir: Pa
 
 
 def _locked(path: Path) -> filelock.FileLock:
+    import filelock  # only the controller prepares vocabularies: the runner's start-up does without it
+
     path.parent.mkdir(parents=True, exist_ok=True)
     return filelock.FileLock(path)
 

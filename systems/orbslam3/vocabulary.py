@@ -17,7 +17,6 @@ import hashlib
 import os
 import tarfile
 import tempfile
-import urllib.request
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable, Sequence
@@ -189,6 +188,8 @@ def download_orbvoc(dest: Path, url: str = ORBVOC_URL, sha1: str = ORBVOC_SHA1, 
     only an archive with the expected hash is unpacked, and ``dest`` appears
     atomically, so a cut download or a tampered file never becomes a vocabulary.
     """
+    import urllib.request  # here, not at the top: the runner imports this module and never downloads
+
     dest = Path(dest)
     dest.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp_name = tempfile.mkstemp(suffix=".tar.gz", dir=dest.parent)
