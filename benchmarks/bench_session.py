@@ -7,7 +7,12 @@ Runs the quick start (``pytest suites/e1_cpu.py``, by default with
 - session wall / sum of the replayed sequences' durations (selected frames /
   camera rate, per run): the issue's figure, 1.25 before this work;
 - the same with the session's one-off set-up (rendering, vocabulary: the time
-  before the first run starts) left out;
+  before the first run starts) left out, and where the rest goes: the runs'
+  own walls, the gaps between runs (the orchestrator's evaluation, pytest),
+  and the reporting after the last run (tables, plots, findings);
+- the same against the *replayed* time, where a run without the deadline
+  lasts as long as the system takes for its frames (no camera paces it: a
+  system slower than the camera cannot finish it in camera time);
 - the per-run start-up (run start to the system ready for its first frame:
   spawn, imports, adapter start, vocabulary and settings load), summed, as a
   share of the camera time.
@@ -38,28 +43,44 @@ def main() -> int:
         results = Path(tmp) / "results"
         cmd = [sys.executable, "-m", "pytest", args.suite, f"--squeeze-repeats={args.repeats}",
                f"--squeeze-results={results}", "-p", "no:cacheprovider", "-q", *args.extra]
-        started = time.monotonic()
+        session_start = time.time()
         subprocess.run(cmd, cwd=REPO, check=False)
-        wall = time.monotonic() - started
-        camera = startup = runs_wall = 0.0
-        n = 0
+        session_end = time.time()
+        runs = []
         for cell_file in sorted((results / "cells").glob("*.json")):
             for run in json.loads(cell_file.read_text()).get("run_results") or []:
                 folder = Path(run["artifacts"]["summary"]).parent
-                rate = json.loads((folder / "spec.json").read_text())["deadline"]["rate_hz"]
-                camera += run["selected"] / rate
-                runs_wall += run["wall_s"]
-                startup += run.get("startup_s") or 0.0
-                n += 1
-    if not n:
+                deadline = json.loads((folder / "spec.json").read_text())["deadline"]
+                end = (folder / "summary.json").stat().st_mtime
+                runs.append({"camera": run["selected"] / deadline["rate_hz"], "deadline": deadline["enabled"],
+                             "wall": run["wall_s"], "startup": run.get("startup_s") or 0.0,
+                             "tracking": run.get("tracking_s") or 0.0, "end": end,
+                             "start": (folder / "spec.json").stat().st_mtime})
+    if not runs:
         print("no runs in the session", file=sys.stderr)
         return 1
-    print(f"{args.suite}, {n} runs, repeats {args.repeats}: session wall {wall:.1f} s, camera time {camera:.1f} s")
-    print(f"session wall / camera time: {wall / camera:.3f}")
-    print(f"sum of run walls / camera time: {runs_wall / camera:.3f} (session minus pytest, set-up and reporting)")
-    print(f"per-run start-up (run start to system ready): {startup / n:.2f} s mean, {startup / camera:.3f} of camera time")
+    wall = session_end - session_start
+    camera = sum(r["camera"] for r in runs)
+    replayed = sum(r["camera"] if r["deadline"] else max(r["camera"], r["tracking"]) for r in runs)
+    setup = min(r["start"] for r in runs) - session_start
+    reporting = session_end - max(r["end"] for r in runs)
+    runs_wall = sum(r["wall"] for r in runs)
+    spans = sum(r["end"] - r["start"] for r in runs)
+    n = len(runs)
+    print(f"{args.suite}, {n} runs, repeats {args.repeats}: session wall {wall:.1f} s, camera time {camera:.1f} s, "
+          f"replayed time {replayed:.1f} s (no-deadline runs as long as the system took)")
+    print(f"session wall / camera time: {wall / camera:.3f}; without the set-up ({setup:.1f} s): "
+          f"{(wall - setup) / camera:.3f}")
+    print(f"session wall / replayed time: {wall / replayed:.3f}; without the set-up: {(wall - setup) / replayed:.3f}")
+    print(f"where it went: set-up {setup:.1f} s; run walls {runs_wall:.1f} s ({runs_wall / camera:.3f} of camera "
+          f"time); after each run's wall until its summary {(spans - runs_wall) / n:.2f} s per run (evaluation); "
+          f"between runs {(max(r['end'] for r in runs) - min(r['start'] for r in runs) - spans) / max(n - 1, 1):.2f}"
+          f" s; "
+          f"reporting after the last run {reporting:.1f} s")
+    startup = sum(r["startup"] for r in runs)
+    print(f"per-run start-up (run start to system ready): {startup / n:.2f} s mean, {startup / camera:.3f} of "
+          "camera time")
     return 0
-
 
 if __name__ == "__main__":
     sys.exit(main())
