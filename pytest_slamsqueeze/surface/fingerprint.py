@@ -11,6 +11,7 @@ constraint, and a changed camera rate is what a comparison is for.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import importlib.metadata
 import json
@@ -76,8 +77,13 @@ def settings_hash(options: dict[str, Any]) -> str:
     return _sha(json.dumps(norm(options), sort_keys=True, default=str).encode())
 
 
+@functools.lru_cache(maxsize=None)
 def system_version(cls: type) -> str:
-    """Versions of the adapter's own distribution and of the packages it names in ``versions_of``."""
+    """Versions of the adapter's own distribution and of the packages it names in ``versions_of``.
+
+    Cached for the session: ``packages_distributions`` reads every installed
+    package's metadata (about 0.3 s, per cell before the cache).
+    """
     names = []
     top = cls.__module__.split(".")[0]
     dists = importlib.metadata.packages_distributions().get(top, [])

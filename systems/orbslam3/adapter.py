@@ -253,27 +253,15 @@ def training_images(sequence: Sequence, selection: list[FrameRef], cache_dir: Pa
     least MIN_TRAINING_FRAMES lie outside it; otherwise the whole recording,
     marked in-sample.
     """
-    def first_image(frames: list[FrameRef]) -> list[Path]:
-        return [next(iter(f.paths.values())) for f in frames]
-
     root = Path(sequence.root)
     meta = root / "synthetic.yaml"
     if sequence.kind == "synthetic" and meta.is_file():
-        import yaml
-
-        from pytest_slamsqueeze.datasets import open_dataset
-        from pytest_slamsqueeze.datasets.synthetic import ensure_rendered
-
-        params = (yaml.safe_load(meta.read_text()) or {}).get("params") or {}
-        seed = int(params.get("seed", 0)) + TRAINING_SEED_OFFSET
-        kw = {k: params[k] for k in ("rate_hz", "width", "height") if k in params}
-        out = cache_dir / "synthetic" / f"vocabulary-seed{seed}-{TRAINING_FRAMES}"
-        with _locked(out.parent / f".{out.name}.lock"):
-            ensure_rendered(out, frames=TRAINING_FRAMES, seed=seed, **kw)
-        train = open_dataset("synthetic", out)
-        return first_image(list(train.frames)), (f"{len(train.frames)} frames of synthetic seed {seed} "
-                                                 f"(out of sample: the evaluated sequence is seed "
-                                                 f"{params.get('seed', 0)})")
+        key = (str(meta), meta.stat().st_mtime_ns, str(cache_dir))
+        known = _SYNTHETIC_TRAINING.get(key)
+        if known is None or not (known[0] and known[0][-1].is_file()):  # once per session: ~0.2 s per cell
+            _SYNTHETIC_TRAINING[key] = _synthetic_training(meta, cache_dir)
+        images, where = _SYNTHETIC_TRAINING[key]
+        return list(images), where
     chosen = {f.index for f in selection}
     outside = [f for f in sequence.frames if f.index not in chosen]
     span = f"{min(chosen)}..{max(chosen)}" if chosen else "none"
@@ -284,6 +272,32 @@ def training_images(sequence: Sequence, selection: list[FrameRef], cache_dir: Pa
                                                 f"evaluated frames {span} are among them (only {len(outside)} "
                                                 f"frames lie outside the selection; select fewer for an "
                                                 f"out-of-sample vocabulary)")
+
+
+_SYNTHETIC_TRAINING: dict[tuple[str, int, str], tuple[list[Path], str]] = {}
+
+
+def first_image(frames: list[FrameRef]) -> list[Path]:
+    return [next(iter(f.paths.values())) for f in frames]
+
+
+def _synthetic_training(meta: Path, cache_dir: Path) -> tuple[list[Path], str]:
+    """Another seed's render of the same camera (rendered once into the cache), as training images."""
+    import yaml
+
+    from pytest_slamsqueeze.datasets import open_dataset
+    from pytest_slamsqueeze.datasets.synthetic import ensure_rendered
+
+    params = (yaml.safe_load(meta.read_text()) or {}).get("params") or {}
+    seed = int(params.get("seed", 0)) + TRAINING_SEED_OFFSET
+    kw = {k: params[k] for k in ("rate_hz", "width", "height") if k in params}
+    out = cache_dir / "synthetic" / f"vocabulary-seed{seed}-{TRAINING_FRAMES}"
+    with _locked(out.parent / f".{out.name}.lock"):
+        ensure_rendered(out, frames=TRAINING_FRAMES, seed=seed, **kw)
+    train = open_dataset("synthetic", out)
+    return first_image(list(train.frames)), (f"{len(train.frames)} frames of synthetic seed {seed} "
+                                             f"(out of sample: the evaluated sequence is seed "
+                                             f"{params.get('seed', 0)})")
 
 
 def _locked(path: Path) -> filelock.FileLock:
