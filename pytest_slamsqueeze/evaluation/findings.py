@@ -94,6 +94,7 @@ class Context:
     # reporting.findings.write counts them from the cells it evaluates
     not_quiet_runs: int = 0
     checked_runs: int = 0
+    skips: dict[str, list[str]] = field(default_factory=dict)  # experiment -> the skip reasons of its points
 
     def busy(self) -> str | None:
         """A caveat when runs carried the quiet-host warning: their timing then measures others' contention too.
@@ -107,7 +108,6 @@ class Context:
         return (f"{self.not_quiet_runs} of {self.checked_runs} runs carried the quiet-host warning (other programs "
                 "used CPU beside the run, or the VM's host stole it): their frame loss, CPU use and tracking "
                 "failures include that contention")
-    skips: dict[str, list[str]] = field(default_factory=dict)  # experiment -> the skip reasons of its points
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
