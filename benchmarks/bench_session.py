@@ -17,7 +17,7 @@ Runs the quick start (``pytest suites/e1_cpu.py``, by default with
   spawn, imports, adapter start, vocabulary and settings load), summed, as a
   share of the camera time.
 
-usage: python benchmarks/bench_session.py [--repeats N] [-- extra pytest args]
+usage: python benchmarks/bench_session.py [--repeats N] [--progress] [-- extra pytest args]
 """
 
 from __future__ import annotations
@@ -37,12 +37,14 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--repeats", type=int, default=1)
     ap.add_argument("--suite", default="suites/e1_cpu.py")
+    ap.add_argument("--progress", action="store_true",
+                    help="without -q: pytest prints its progress (a line per finished run where not a terminal)")
     ap.add_argument("extra", nargs="*")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         results = Path(tmp) / "results"
         cmd = [sys.executable, "-m", "pytest", args.suite, f"--squeeze-repeats={args.repeats}",
-               f"--squeeze-results={results}", "-p", "no:cacheprovider", "-q", *args.extra]
+               f"--squeeze-results={results}", "-p", "no:cacheprovider", *([] if args.progress else ["-q"]), *args.extra]
         session_start = time.time()
         subprocess.run(cmd, cwd=REPO, check=False)
         session_end = time.time()
