@@ -44,7 +44,8 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
         results = Path(tmp) / "results"
         cmd = [sys.executable, "-m", "pytest", args.suite, f"--squeeze-repeats={args.repeats}",
-               f"--squeeze-results={results}", "-p", "no:cacheprovider", *([] if args.progress else ["-q"]), *args.extra]
+               f"--squeeze-results={results}", "-p", "no:cacheprovider", *([] if args.progress else ["-q"]),
+               *args.extra]
         session_start = time.time()
         subprocess.run(cmd, cwd=REPO, check=False)
         session_end = time.time()
