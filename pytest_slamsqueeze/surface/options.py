@@ -13,12 +13,13 @@ import os
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Iterable
 
 import pytest
 
 from pytest_slamsqueeze.core.spec import POLICIES
 from pytest_slamsqueeze.datasets import KINDS as DATASET_KINDS, DatasetError, parse_dataset_arg
+from pytest_slamsqueeze.reporting import PLOTS
 
 EMBEDDED = "embedded"
 
@@ -80,19 +81,20 @@ def _baseline_name(s: str) -> str:
     return s
 
 
-def _policy(s: str) -> str:
-    if s not in POLICIES:
-        raise ValueError(f"must be one of {', '.join(POLICIES)}")
-    return s
+def _one_of(choices: Iterable[str]) -> Callable[[str], str]:
+    """The check of an option that takes one of ``choices``; its message lists them."""
+    def check(s: str) -> str:
+        if s not in choices:
+            raise ValueError(f"must be one of {', '.join(choices)}")
+        return s
+
+    return check
 
 
+_policy = _one_of(POLICIES)
 RUNTIMES = ("local", "podman")
-
-
-def runtime(s: str) -> str:
-    if s not in RUNTIMES:
-        raise ValueError(f"must be one of {', '.join(RUNTIMES)}")
-    return s
+runtime = _one_of(RUNTIMES)
+_plots = _one_of(PLOTS)
 
 
 def _bool(s: str) -> bool:
@@ -121,14 +123,6 @@ def _spread(s: str) -> str:
     return s
 
 
-def _plots(s: str) -> str:
-    from pytest_slamsqueeze.reporting import PLOTS
-
-    if s not in PLOTS:
-        raise ValueError(f"must be one of {', '.join(PLOTS)}")
-    return s
-
-
 def _tolerances(s: str) -> dict[str, float]:
     """``loss=5,ate=0.01,ate%=20,spread=3,ate<0.05``: see evaluation/baseline.py."""
     from pytest_slamsqueeze.evaluation.baseline import parse_tolerance
@@ -145,10 +139,7 @@ PROFILES: dict[str, dict[str, Any]] = {
 }
 
 
-def _profile(s: str) -> str:
-    if s not in PROFILES:
-        raise ValueError(f"must be one of {', '.join(PROFILES)}")
-    return s
+_profile = _one_of(PROFILES)
 
 
 OPTIONS = [
