@@ -65,8 +65,8 @@ def main() -> int:
     wall = session_end - session_start
     camera = sum(r["camera"] for r in runs)
     replayed = sum(r["camera"] if r["deadline"] else max(r["camera"], r["tracking"]) for r in runs)
-    setup = min(r["start"] for r in runs) - session_start
-    reporting = session_end - max(r["end"] for r in runs)
+    first_start, last_end = min(r["start"] for r in runs), max(r["end"] for r in runs)
+    setup, reporting = first_start - session_start, session_end - last_end
     runs_wall = sum(r["wall"] for r in runs)
     spans = sum(r["end"] - r["start"] for r in runs)
     n = len(runs)
@@ -77,8 +77,7 @@ def main() -> int:
     print(f"session wall / replayed time: {wall / replayed:.3f}; without the set-up: {(wall - setup) / replayed:.3f}")
     print(f"where it went: set-up {setup:.1f} s; run walls {runs_wall:.1f} s ({runs_wall / camera:.3f} of camera "
           f"time); after each run's wall until its summary {(spans - runs_wall) / n:.2f} s per run (evaluation); "
-          f"between runs {(max(r['end'] for r in runs) - min(r['start'] for r in runs) - spans) / max(n - 1, 1):.2f}"
-          f" s; "
+          f"between runs {(last_end - first_start - spans) / max(n - 1, 1):.2f} s; "
           f"reporting after the last run {reporting:.1f} s")
     startup = sum(r["startup"] for r in runs)
     print(f"per-run start-up (run start to system ready): {startup / n:.2f} s mean, {startup / camera:.3f} of "
