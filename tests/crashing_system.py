@@ -50,6 +50,16 @@ class HungryOrbSlam3(OrbSlam3):
         return super().track(frame, images, imu)
 
 
+class BlindOrbSlam3(OrbSlam3):
+    """Real ORB-SLAM3 behind a covered lens (uniform grey frames): it never initialises, so no map has a
+    keyframe, and ORB-SLAM3's trajectory save reads garbage (it segfaults or deadlocks)."""
+
+    name = "blind-orbslam3"
+
+    def track(self, frame, images, imu):
+        return super().track(frame, {k: np.full_like(v, 128) for k, v in images.items()}, imu)
+
+
 # --------------------------------------------------------------------------- a system made for faults
 
 

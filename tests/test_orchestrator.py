@@ -130,6 +130,17 @@ def test_segfault_mid_run_keeps_what_was_streamed(cg, tum, options, tmp_path):
     assert no_runner_left(tmp_path / "segv")
 
 
+def test_a_save_that_crashes_or_deadlocks_ends_at_once_not_at_its_alarm(cg, tum, options, tmp_path):
+    """No map with a keyframe: ORB-SLAM3's save crashes or hangs on a lock; the forked save is seen to."""
+    r = run(cg, tum, spec_for(tmp_path, options, deadline=False, adapter="crashing_system:BlindOrbSlam3",
+                              name="blind"))
+    assert r.outcome == "failed" and r.failure == "never initialised", r.failure
+    save = r.system_info["isolated_save"]
+    assert save["how"] in ("signal", "deadlock"), save
+    assert save["seconds"] < 10, save  # the child's alarm is 30 s: a deadlock must not wait for it
+    assert no_runner_left(tmp_path / "blind")
+
+
 def test_memory_cap_kills_a_run_that_exceeds_it_and_keeps_its_files(cg, tum, options, tmp_path):
     opts = dict(options, allocate_at=30, allocate_mb=500)
     r = run(cg, tum, spec_for(tmp_path, opts, caps={"memory_mb": 200}, deadline=False,

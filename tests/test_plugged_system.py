@@ -114,5 +114,13 @@ def test_a_terminal_gets_a_live_line_replaced_by_the_finished_runs_line(pytester
     assert "121/500" not in text
     assert text.endswith("\r  orbslam3-stereo-synthetic-cpu0.5  run 2/3  480/500 frames delivered, 20 dropped, 26.4 s: ok\n")
     assert live._tr.currentfspath is None  # pytest writes its own prefix again on the next line
+    live.begin_run("orbslam3-stereo-synthetic-cpu0.5", 3, 3, 500, 25.0)
+    result.outcome, result.failure = "failed", ("finish() saved no poses to trajectory.txt; 51 live poses "
+                                                "(ORB-SLAM3 hung on a lock saving its trajectory (after 0.6 s): "
+                                                "no map with a keyframe)")
+    live.finish_run(result)
+    last = live._tr.out.getvalue().splitlines()[-1]
+    assert last.endswith(": failed (finish() saved no poses to trajectory.txt; 51 live poses (ORB-SLAM3 hung on a "
+                         "lock saving its trajectory (after 0.6 ...)"), last  # cut between words
     live.task("rendering the synthetic sequence (frames)", 500, 500)
     assert "rendering the synthetic sequence (frames): 500/500 done in 0 s\n" in live._tr.out.getvalue()

@@ -11,6 +11,7 @@ one-off work (rendering a sequence, training a vocabulary) reports through
 from __future__ import annotations
 
 import contextlib
+import textwrap
 import time
 from typing import Any
 
@@ -76,7 +77,8 @@ class LiveProgress:
         self._run = None
         if not self.enabled:
             return
-        outcome = "ok" if result.succeeded else f"failed ({(result.failure or '')[:80]})"
+        why = textwrap.shorten(result.failure or "", 120, placeholder=" ...")  # cut between words
+        outcome = "ok" if result.succeeded else f"failed ({why})"
         line = (f"  {r.get('cell', result.labels.get('cell'))}  run {r.get('k', '?')}/{r.get('n', '?')}  "
                 f"{result.delivered}/{result.selected} frames delivered, {result.dropped} dropped, "
                 f"{result.wall_s:.1f} s: {outcome}")

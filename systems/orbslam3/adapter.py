@@ -15,13 +15,12 @@ poses" instead of a lost run.
 from __future__ import annotations
 
 import os
-import signal
-import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from pytest_slamsqueeze.core import isolated
 from pytest_slamsqueeze.core.files import content_file
 from pytest_slamsqueeze.run.adapter import SystemAdapter, TrackOutput
 from pytest_slamsqueeze.datasets.base import Calibration, FrameRef, Sequence
@@ -34,6 +33,7 @@ if TYPE_CHECKING:
     import filelock
 
 TRACKING = ("OK", "OK_KLT", "RECENTLY_LOST")  # states in which the active map has keyframes
+SAVE_ENDS = {"signal": "died", "deadlock": "hung on a lock", "timeout": "hung", "exited": "failed"}
 SENSOR_NAMES = {
     "mono": "MONOCULAR",
     "stereo": "STEREO",
@@ -127,6 +127,7 @@ class OrbSlam3(SystemAdapter):
         self._inertial = sensor.endswith("inertial")
         self._options = options
         self._T_BS = np.asarray(options.get("T_BS", np.eye(4).tolist()), dtype=float)
+        self._threads_before = isolated.threads()  # the interpreter's and NumPy's, not ORB-SLAM3's
         self._slam = pyorbslam3.Slam(
             options["vocabulary"], options["settings"], getattr(pyorbslam3.Sensor, SENSOR_NAMES[sensor])
         )
@@ -193,29 +194,14 @@ class OrbSlam3(SystemAdapter):
         """Save in a forked child when no map may have a keyframe (ORB-SLAM3 then reads garbage).
 
         ORB-SLAM3's Shutdown does not wait for its mapping threads, and a fork
-        copies any map lock they hold, locked; so the child waits a moment
-        first, dies by itself after ``timeout_s`` and is killed if it hangs.
+        copies any map lock they hold, locked: so the fork waits until they
+        are quiet. The child dies by itself after ``timeout_s`` and is
+        killed the moment it deadlocks (see core.isolated).
         """
-        time.sleep(1.0)  # let the mapping threads release the map before fork copies their locks
-        pid = os.fork()
-        if pid == 0:  # child: a segfault or a hang here must not take the runner down
-            try:
-                signal.alarm(int(timeout_s))
-                self._save(path)
-            finally:
-                os._exit(0)
-        deadline = time.monotonic() + timeout_s + 5
-        while True:
-            done, status = os.waitpid(pid, os.WNOHANG)
-            if done:
-                break
-            if time.monotonic() > deadline:
-                os.kill(pid, signal.SIGKILL)
-                _, status = os.waitpid(pid, 0)
-                break
-            time.sleep(0.05)
-        if os.WIFSIGNALED(status):
-            self._save_crash = signal.Signals(os.WTERMSIG(status)).name
+        left = isolated.wait_for_quiet_threads(self._threads_before, timeout_s=5.0)
+        self._save_outcome = isolated.call_in_child(lambda: self._save(path), timeout_s)
+        self._save_outcome_threads = len(left)
+        if not self._save_outcome.ok:
             path.unlink(missing_ok=True)
 
     def _to_body(self, traj: Trajectory) -> Trajectory:
@@ -234,9 +220,13 @@ class OrbSlam3(SystemAdapter):
             "vocabulary_source": self._options.get("vocabulary_source"),
             "settings": self._options.get("settings"),
         }
-        if getattr(self, "_save_crash", None):
-            out["save_crash"] = (f"ORB-SLAM3 died ({self._save_crash}) saving its trajectory: "
-                                 "no map with a keyframe, or it hung")
+        outcome = getattr(self, "_save_outcome", None)
+        if outcome is not None:
+            out["isolated_save"] = {"how": outcome.how, "detail": outcome.detail, "seconds": round(outcome.seconds, 3),
+                                    "threads_busy_at_fork": self._save_outcome_threads}
+            if not outcome.ok:
+                out["save_crash"] = f"ORB-SLAM3 {SAVE_ENDS.get(outcome.how, 'failed')} saving its trajectory " + (
+                    f"({outcome.detail}): no map with a keyframe")
         return out
 
 
