@@ -17,7 +17,7 @@ Runs the quick start (``pytest suites/e1_cpu.py``, by default with
   spawn, imports, adapter start, vocabulary and settings load), summed, as a
   share of the camera time.
 
-usage: python benchmarks/bench_session.py [--repeats N] [--progress] [-- extra pytest args]
+usage: python benchmarks/bench_session.py [--repeats N] [--progress] [--keep DIR] [-- extra pytest args]
 """
 
 from __future__ import annotations
@@ -39,10 +39,11 @@ def main() -> int:
     ap.add_argument("--suite", default="suites/e1_cpu.py")
     ap.add_argument("--progress", action="store_true",
                     help="without -q: pytest prints its progress (a line per finished run where not a terminal)")
+    ap.add_argument("--keep", type=Path, help="keep the session's results folder here")
     ap.add_argument("extra", nargs="*")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
-        results = Path(tmp) / "results"
+        results = args.keep or Path(tmp) / "results"
         cmd = [sys.executable, "-m", "pytest", args.suite, f"--squeeze-repeats={args.repeats}",
                f"--squeeze-results={results}", "-p", "no:cacheprovider", *([] if args.progress else ["-q"]),
                *args.extra]
@@ -82,6 +83,12 @@ def main() -> int:
     startup = sum(r["startup"] for r in runs)
     print(f"per-run start-up (run start to system ready): {startup / n:.2f} s mean, {startup / camera:.3f} of "
           "camera time")
+    paced = [r for r in runs if r["deadline"]]
+    tail = sum(max(r["tracking"] - r["camera"], 0.0) for r in paced) / max(len(paced), 1)
+    after = sum(r["wall"] - r["startup"] - r["tracking"] for r in runs) / n
+    print(f"per-run end: the last frames after the camera's end {tail:.2f} s mean (deadline runs); the system's "
+          f"finish (shutdown, trajectory save), exit and the teardown {after:.2f} s mean; slowest run "
+          f"{max(r['wall'] - r['camera'] for r in paced):.1f} s over its camera time" if paced else "")
     return 0
 
 if __name__ == "__main__":

@@ -232,6 +232,30 @@ def test_malformed_imu_and_groundtruth_name_file_and_line(tmp_path):
         seq.groundtruth()
 
 
+@pytest.mark.parametrize("line, text, message", [
+    (6, "{t5},0,0,0,0,0,9.81", r"dropped 1 samples with repeated timestamps"),  # line 5's stamp again
+    (6, "{t4},0,0,0,0,0,9.81", r"imu0/data.csv:6: timestamp .* is before the previous sample"),
+    (6, "1403715273.5,0,0,0,0,0,9.81", r"imu0/data.csv:6: timestamp '1403715273.5' is not an integer"),
+    (6, "{t6},0,0,0", r"imu0/data.csv:6: expected 7 comma-separated columns, found 4"),
+    (6, "{t6},0,0,nan,0,0,9.81", r"imu0/data.csv:6: non-finite value"),
+])
+def test_the_imu_fast_path_leaves_every_odd_file_to_the_line_parser(tmp_path, line, text, message):
+    """NumPy parses a well-formed IMU file; anything else gets the line parser's words, file and line."""
+    root = fake_asl(tmp_path / "seq")
+    imu = root / "mav0" / "imu0" / "data.csv"
+    good = open_dataset("euroc", root).imu()
+    rows = [ln for ln in imu.read_text().splitlines() if ln and not ln.startswith("#")]
+    assert good.shape == (len(rows), 7) and good[0, 0] == int(rows[0].split(",")[0]) / 1e9  # to the ns double
+    stamps = {f"t{k}": rows[k - 2].split(",")[0] for k in (4, 5, 6)}  # line k holds row k - 2 (a header first)
+    _replace_line(imu, line, text.format(**stamps))
+    seq = open_dataset("euroc", root)
+    if "dropped" in message:
+        assert len(seq.imu()) == len(good) - 1
+        return
+    with pytest.raises(DatasetError, match=message):
+        seq.imu()
+
+
 def test_missing_files_are_named(tmp_path):
     with pytest.raises(DatasetError, match=f"dataset folder not found: {tmp_path / 'nope'}"):
         open_dataset("euroc", tmp_path / "nope")

@@ -198,7 +198,7 @@ def read_opencv_yaml(path: Path) -> dict[str, Any]:
     text = re.sub(r"^%YAML[: ]?\d\.\d.*$", "", text, count=1, flags=re.M)
     text = re.sub(r"!!opencv-matrix", "", text)
     try:
-        data = yaml.safe_load(text)
+        data = yaml.load(text, Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader))  # libyaml: 8x faster
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f"{path}:{mark.line + 1}" if mark is not None else str(path)

@@ -15,6 +15,7 @@ in both cameras and says what it left out in ``warnings`` instead of failing.
 from __future__ import annotations
 
 import os
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -187,6 +188,9 @@ def read_imu_yaml(path: Path) -> ImuModel:
 
 def read_imu_csv(path: Path) -> tuple[np.ndarray, list[str]]:
     """``#timestamp [ns],w_x,w_y,w_z,a_x,a_y,a_z`` rows as (N, 7) [t_s, g.., a..], plus warnings."""
+    fast = _imu_fast(path)
+    if fast is not None:
+        return fast, []
     stamps: list[int] = []
     values: list[list[float]] = []
     duplicates = 0
@@ -220,6 +224,25 @@ def read_imu_csv(path: Path) -> tuple[np.ndarray, list[str]]:
     out[:, 0] = np.asarray(stamps, dtype=np.int64) / 1e9
     out[:, 1:] = values
     return out, warnings
+
+
+def _imu_fast(path: Path) -> np.ndarray | None:
+    """NumPy's C parser for a well-formed file: every runner of an inertial system reads it at start-up,
+    and the line parser takes 0.1 s for 25 s of IMU (0.7 s for a EuRoC recording). None for anything
+    else (a short row, a bad number, a repeated or disordered stamp): the line parser names the line."""
+    require(path)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # an empty file: "input contained no data"
+            rows = np.loadtxt(path, delimiter=",", comments="#", usecols=range(7), dtype=np.float64, ndmin=2)
+    except (ValueError, IndexError, UnicodeDecodeError):
+        return None
+    stamps = rows[:, 0]  # as float64 from the start: the same double as int64 ns / 1e9 gives
+    if (not len(rows) or not np.isfinite(rows).all() or (np.diff(stamps) <= 0).any()
+            or (stamps != np.floor(stamps)).any()):
+        return None
+    rows[:, 0] = stamps / 1e9
+    return rows
 
 
 class EurocSequence(StereoSequence):

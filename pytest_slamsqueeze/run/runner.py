@@ -16,6 +16,7 @@ with ``event`` one of ``ready`` (the system is loaded; the clock may start),
 
 from __future__ import annotations
 
+import ctypes
 import os
 import signal
 import sys
@@ -145,5 +146,22 @@ def main(argv: list[str] | None = None) -> int:
     return run(spec)
 
 
+def exit_now(code: int) -> None:
+    """End the runner process once its files are closed and status.json is written.
+
+    The interpreter's teardown and the system's C++ destructors come after
+    the run and measure nothing, yet the next run waits for them (about
+    40 ms with ORB-SLAM3 loaded); C stdio is flushed first, so the system's
+    last words reach runner.log.
+    """
+    sys.stdout.flush()
+    sys.stderr.flush()
+    try:
+        ctypes.CDLL(None).fflush(None)
+    except (OSError, AttributeError):
+        pass
+    os._exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    exit_now(main())
