@@ -47,9 +47,9 @@ def main() -> int:
         cmd = [sys.executable, "-m", "pytest", args.suite, f"--squeeze-repeats={args.repeats}",
                f"--squeeze-results={results}", "-p", "no:cacheprovider", *([] if args.progress else ["-q"]),
                *args.extra]
-        session_start = time.time()
+        session_start, mono_start = time.time(), time.monotonic()
         subprocess.run(cmd, cwd=REPO, check=False)
-        session_end = time.time()
+        session_end, mono_end = time.time(), time.monotonic()
         runs = []
         for cell_file in sorted((results / "cells").glob("*.json")):
             for run in json.loads(cell_file.read_text()).get("run_results") or []:
@@ -63,7 +63,11 @@ def main() -> int:
     if not runs:
         print("no runs in the session", file=sys.stderr)
         return 1
-    wall = session_end - session_start
+    wall = mono_end - mono_start
+    frozen = (session_end - session_start) - wall
+    if frozen > 1.0:  # a paused VM: the wall clock jumps, the monotonic clock (and every run's clock) does not
+        print(f"the host was frozen for {frozen:.1f} s (the wall clock ran ahead of the monotonic clock); "
+              "the session wall below is the monotonic one")
     camera = sum(r["camera"] for r in runs)
     replayed = sum(r["camera"] if r["deadline"] else max(r["camera"], r["tracking"]) for r in runs)
     first_start, last_end = min(r["start"] for r in runs), max(r["end"] for r in runs)
