@@ -185,10 +185,23 @@ def test_frame_indexed_phases_change_cpu_use_at_those_frames(cg, tum, options, t
     # ms on 2 busy cores, so 20 % here (0.58 was seen once on the synthetic e2e sequence); whole runs hold a
     # 0.5-core cap to 1-2 % (test_caps, the E1 suite test)
     assert cores[1] <= 0.5 * 1.2, f"squeeze phase used {cores[1]:.2f} cores"
-    # the cap took and was lifted: both free phases use clearly more than the squeeze (TUM ~1.3 cores, the small
-    # synthetic e2e frames ~0.6-0.8; an absolute 0.7 suited only TUM)
-    assert min(cores[0], cores[2]) > 1.2 * cores[1], \
-        f"clean/released used {cores[0]:.2f}/{cores[2]:.2f} cores against {cores[1]:.2f} in the squeeze"
+    # the cap took and was lifted, by the kernel's own count: CFS throttled the group only in the squeeze. (CPU use
+    # in the free phases is the system's demand: TUM's first 30 frames used 0.58 cores against 0.50 capped here
+    # once, so a ratio of the two could not tell.)
+    bounds = [start, r.phases[1]["t"], r.phases[2]["t"], end]
+    throttled = phase_counter(tmp_path / "step" / "telemetry.csv", bounds, "nr_throttled")
+    assert throttled[1] > 0 and throttled[0] == throttled[2] == 0, f"throttled periods per phase: {throttled}"
+
+
+def phase_counter(telemetry: Path, bounds: list, column: str) -> list[float]:
+    """How much a counter of the SLAM group grew between consecutive bounds (a sample counts what came
+    before it, so each phase's first 0.15 s is left to the phase before)."""
+    rows = [(float(r["t"]), float(r[column])) for r in csv.DictReader(open(telemetry)) if r["group"] == "slam"]
+    out = []
+    for lo, hi in zip(bounds, bounds[1:]):
+        inside = [x for x in rows if lo + 0.15 <= x[0] <= hi - 0.05]
+        out.append(inside[-1][1] - inside[0][1])
+    return out
 
 
 def phase_cores(telemetry: Path, bounds: list) -> list[float]:

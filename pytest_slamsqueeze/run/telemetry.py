@@ -9,13 +9,14 @@ sample harmless. GPU utilisation and memory come from NVML where a GPU exists.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import errno
 import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Protocol
+from typing import Any, Callable, Iterator, Protocol
 
 COLUMNS = ["t", "group", "cpu_s", "cpu_cores", "throttled_s", "nr_throttled", "mem_mb", "read_mb", "write_mb",
            "gpu_util_pct", "gpu_mem_mb"]
@@ -44,12 +45,15 @@ class Sample:
 
 
 def read_sample(group: Readable, t: float) -> Sample:
-    thr = group.throttling()
-    io = group.io_bytes()
-    return Sample(
-        t=t, cpu_s=group.cpu_usage_ns() / 1e9, throttled_s=thr.throttled_ns / 1e9, nr_throttled=thr.nr_throttled,
-        mem_mb=group.memory_current() / 2**20, read_mb=io.read / 2**20, write_mb=io.written / 2**20,
-    )
+    one_view = getattr(group, "one_view", None)  # a process tree: one walk of /proc for the sample's reads
+    with one_view() if one_view is not None else contextlib.nullcontext():
+        thr = group.throttling()
+        io = group.io_bytes()
+        return Sample(
+            t=t, cpu_s=group.cpu_usage_ns() / 1e9, throttled_s=thr.throttled_ns / 1e9,
+            nr_throttled=thr.nr_throttled, mem_mb=group.memory_current() / 2**20, read_mb=io.read / 2**20,
+            write_mb=io.written / 2**20,
+        )
 
 
 @dataclass
@@ -121,26 +125,33 @@ class ProcessTree:
 
     # A sample reads CPU, memory and I/O one after another, and finding the children walks all of /proc
     # (2.5 ms of CPU with 72 processes on the 2-core dev host): one walk serves one sample's reads, not
-    # three (7 % of a core at the default 100 ms interval, taken from the system being measured).
-    FRESH_S = 0.02
+    # three (7 % of a core at the default 100 ms interval, taken from the system being measured). The
+    # walk is held for the sample (``one_view``), not for a time: a sample slowed by a busy host took
+    # longer than a 20 ms reuse once and walked three times.
 
     def __init__(self, pid: int) -> None:
         import psutil
 
         self._root = psutil.Process(pid)
         self._psutil = psutil
-        self._cached: tuple[float, list[Any]] = (-1.0, [])
+        self._held: list[Any] | None = None
+
+    @contextlib.contextmanager
+    def one_view(self) -> Iterator[None]:
+        self._held = self._walk()
+        try:
+            yield
+        finally:
+            self._held = None
+
+    def _walk(self) -> list[Any]:
+        try:
+            return [self._root, *self._root.children(recursive=True)]
+        except self._psutil.Error:
+            return []
 
     def _procs(self) -> list[Any]:
-        now = time.monotonic()
-        if now - self._cached[0] < self.FRESH_S:
-            return self._cached[1]
-        try:
-            procs = [self._root, *self._root.children(recursive=True)]
-        except self._psutil.Error:
-            procs = []
-        self._cached = (now, procs)
-        return procs
+        return self._held if self._held is not None else self._walk()
 
     def cpu_usage_ns(self) -> int:
         total = 0.0
