@@ -19,6 +19,7 @@ fi
     echo "== telemetry: sampling thread's CPU share";       nice -n 5 $PY benchmarks/bench_telemetry.py $TELEMETRY
     echo "== harness overhead: harness vs bare loop";       nice -n 5 $PY benchmarks/bench_harness.py $HARNESS
     echo "== ORB-SLAM3 track time (context)";               nice -n 5 $PY benchmarks/bench_orbslam3.py
+    echo "== start-up parsing: IMU by NumPy vs line parser"; nice -n 5 $PY benchmarks/bench_parsers.py
     echo "== session wall vs camera time (quick start)";   nice -n 5 $PY benchmarks/bench_session.py $SESSION
     if command -v podman >/dev/null; then
         echo "== container start-up per run";              nice -n 5 $PY benchmarks/bench_container_startup.py
