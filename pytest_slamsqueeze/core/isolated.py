@@ -21,6 +21,8 @@ import time
 from dataclasses import dataclass
 from typing import Callable
 
+from pytest_slamsqueeze.core.procs import stat_fields
+
 
 def threads(pid: int | str = "self") -> set[int]:
     """The process's thread ids (empty when the process is gone)."""
@@ -73,14 +75,9 @@ class ChildOutcome:
 
 
 def _stat(pid: int) -> tuple[str, int] | None:
-    """(state letter, CPU ticks) of a process or a thread (/proc/TID is there, unlisted); its name may hold ')'."""
-    try:
-        with open(f"/proc/{pid}/stat", "rb") as fh:
-            raw = fh.read().decode(errors="replace")
-    except OSError:
-        return None
-    fields = raw[raw.rfind(")") + 2:].split()
-    return fields[0], int(fields[11]) + int(fields[12])
+    """(state letter, CPU ticks: utime + stime) of a process or a thread."""
+    fields = stat_fields(pid)
+    return (fields[0], int(fields[11]) + int(fields[12])) if fields else None
 
 
 def _wchan(pid: int) -> str:

@@ -51,3 +51,14 @@ def death_signal_of(pid: int | None = None) -> int:
     out = ctypes.c_int(0)
     _prctl(PR_GET_PDEATHSIG, ctypes.byref(out), 0, 0, 0)
     return out.value
+
+
+def stat_fields(pid: int | str) -> list[str] | None:
+    """The fields of ``/proc/PID/stat`` after ``(comm)`` (which may hold spaces and ')'), from the state
+    letter on; None when the process (or thread: /proc/TID is there, unlisted) is gone."""
+    try:
+        with open(f"/proc/{pid}/stat", "rb") as f:
+            stat = f.read().decode(errors="replace")
+    except OSError:
+        return None
+    return stat[stat.rfind(")") + 2:].split()

@@ -141,12 +141,12 @@ def read_trajectory(path: str | Path, fmt: str = "tum", stamps: np.ndarray | Non
     raise ValueError(f"unknown trajectory format {fmt!r} (expected tum, euroc or kitti)")
 
 
+TUM_LINE = "%.9f %.9f %.9f %.9f %.9f %.9f %.9f %.9f\n"  # timestamp tx ty tz qx qy qz qw
+
+
 def format_tum_line(stamp: float, xyz, quat_wxyz) -> str:
     w, x, y, z = quat_wxyz
-    return f"{stamp:.9f} {xyz[0]:.9f} {xyz[1]:.9f} {xyz[2]:.9f} {x:.9f} {y:.9f} {z:.9f} {w:.9f}\n"
-
-
-TUM_LINE = "%.9f %.9f %.9f %.9f %.9f %.9f %.9f %.9f\n"  # the same text as format_tum_line, for whole arrays
+    return TUM_LINE % (stamp, xyz[0], xyz[1], xyz[2], x, y, z, w)
 
 
 def write_tum(path: str | Path, traj: Trajectory) -> None:

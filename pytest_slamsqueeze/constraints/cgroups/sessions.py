@@ -18,6 +18,7 @@ import sys
 import time
 from typing import Iterator
 
+from pytest_slamsqueeze.core.procs import stat_fields
 from pytest_slamsqueeze.constraints.cgroups.backends import (
     V2Backend,
     detect,
@@ -48,12 +49,7 @@ from pytest_slamsqueeze.constraints.cgroups.tree import (
 
 def proc_starttime(pid: int) -> int | None:
     """Start time in clock ticks since boot, or None when the process is gone or a zombie."""
-    try:
-        with open(f"/proc/{pid}/stat", "rb") as f:
-            stat = f.read().decode(errors="replace")
-    except (FileNotFoundError, ProcessLookupError, PermissionError):
-        return None
-    fields = stat[stat.rfind(")") + 2:].split()  # after "(comm)", which may hold spaces
+    fields = stat_fields(pid)
     if not fields or fields[0] in ("Z", "X"):
         return None
     return int(fields[19])
