@@ -330,3 +330,81 @@ def test_experiment_plot_shows_every_run_beside_the_mean() -> None:
     assert sorted(ys) == [0.02, 0.06] and all(abs(x) < 0.2 for x in xs)  # a failed run has no accuracy
     xs, ys = plots.run_points(np.arange(2), [cell, failed], "frame_loss_pct")
     assert len(ys) == 4 and sum(1 for x in xs if x > 0.5) == 2  # ...but its frame loss counts
+
+
+def _overlaps(a: Any, b: Any) -> bool:
+    return a.x0 < b.x1 - 1 and b.x0 < a.x1 - 1 and a.y0 < b.y1 - 1 and b.y0 < a.y1 - 1
+
+
+def _assert_laid_out(fig: Any) -> None:
+    """Every axes' decorations lie inside the figure and clear of every other axes."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    renderer = FigureCanvasAgg(fig).get_renderer()
+    page = fig.bbox
+    boxes = [(ax, ax.get_window_extent(renderer), ax.get_tightbbox(renderer)) for ax in fig.axes]
+    for ax, box, reach in boxes:
+        assert reach.x0 >= page.x0 - 1 and reach.y0 >= page.y0 - 1, (ax, reach, page)
+        assert reach.x1 <= page.x1 + 1 and reach.y1 <= page.y1 + 1, (ax, reach, page)
+        assert box.width >= 0.4 * fig.dpi - 1 and box.height >= 0.4 * fig.dpi - 1, (ax, box)
+        for other, other_box, _ in boxes:
+            if other is not ax and not other_box.overlaps(box):  # a twin shares its box
+                for part in (ax.yaxis.get_tightbbox(renderer), ax.xaxis.get_tightbbox(renderer), ax.get_legend()):
+                    part = part.get_window_extent(renderer) if hasattr(part, "get_frame") else part
+                    if part is not None:
+                        assert not _overlaps(part, other_box), (ax, part, other, other_box)
+    title = fig._suptitle.get_window_extent(renderer)
+    assert all(not _overlaps(title, reach) for _, _, reach in boxes) and title.y1 <= page.y1 + 1
+
+
+@pytest.mark.parametrize("label", ["x", "a much longer label " * 4])
+def test_fit_margins_keeps_every_decoration_inside_the_figure_and_off_the_other_axes(label: str) -> None:
+    """The per-run plots' one-pass layout: long tick labels, a legend beside and one above the axes, a
+    three-line title and a spanning axes all fit; decorations too wide for the figure make it grow."""
+    from matplotlib.figure import Figure
+
+    from pytest_slamsqueeze.reporting.plotkit import fit_margins
+
+    fig = Figure(figsize=(8, 5))
+    grid = fig.add_gridspec(3, 2, width_ratios=[1.0, 1.25])
+    span = fig.add_subplot(grid[:, 0])
+    span.plot([0, 1e5], [0, 1e5], label=label)
+    span.set_ylabel("y (m)\nsecond line")
+    span.set_title("a title over the spanning axes")
+    right = [fig.add_subplot(grid[i, 1]) for i in range(3)]
+    for i, ax in enumerate(right):
+        ax.plot([0, 1], [0, 10 ** (i + 3)], label=f"{label} {i}")
+        ax.set_yticks([0, 10 ** (i + 3)], ["zero", f"{label} top"])
+    right[0].legend(loc="lower left", bbox_to_anchor=(0.0, 1.02), ncols=2, frameon=False)
+    right[1].legend(loc="upper left", bbox_to_anchor=(1.005, 1.0), frameon=False)
+    right[-1].set_xlabel("time (s)")
+    fig.suptitle("line one\nline two\n" + label)
+    fit_margins(fig)
+    _assert_laid_out(fig)
+    if len(label) > 1:
+        assert fig.get_size_inches()[0] > 8  # the long labels left the axes no room at 8 inches
+
+
+def test_the_run_plots_fit_a_long_workload_name(results: Path) -> None:
+    """A timeline's legend of long group names beside the axes, laid out without constrained layout."""
+    import matplotlib.figure
+
+    folder = results / "runs" / "fakeslam-rgbd-syn-clean" / "r1"
+    text = (folder / "telemetry.csv").read_text().replace("stress-cpu", "stress-cpu-with-a-long-workload-name")
+    (folder / "telemetry.csv").write_text(text)
+    seen: list[Any] = []
+    real = matplotlib.figure.Figure.savefig
+
+    def keep(fig: Any, *args: Any, **kwargs: Any) -> None:
+        seen.append(fig)
+        real(fig, *args, **kwargs)
+
+    run = next(r for r in plots.find_runs(results, report.load_cells(results)) if r.path == folder)
+    with pytest.MonkeyPatch.context() as mp, warnings.catch_warnings():
+        warnings.simplefilter("error")
+        mp.setattr(matplotlib.figure.Figure, "savefig", keep)
+        assert plots.plot_timeline(run) is not None and plots.plot_trajectory(run) is not None
+    assert len(seen) == 2
+    for fig in seen:
+        assert fig.get_layout_engine() is None
+        _assert_laid_out(fig)

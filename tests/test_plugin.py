@@ -25,6 +25,18 @@ def _write(pytester, body: str, name: str = "test_it.py"):
     return pytester.makepyfile(**{name[:-3]: textwrap.dedent(body)})
 
 
+def test_help_lists_every_option_with_its_literal_text(pytester):
+    """``pytest --help`` shows each --squeeze- option; a help text's own "%" (``ate%=20``) stays literal
+    (argparse expands %-formats: a bare one made --help crash)."""
+    from pytest_slamsqueeze.surface.options import OPTIONS
+
+    result = pytester.runpytest_subprocess("--help")
+    assert result.ret == 0, result.stderr.str()
+    text = result.stdout.str()
+    assert all(o.cli in text for o in OPTIONS), [o.cli for o in OPTIONS if o.cli not in text]
+    assert "relative ate%=20" in " ".join(text.split())
+
+
 @pytest.mark.parametrize(
     "args, env, needle",
     [

@@ -234,6 +234,74 @@ def fmt(v: Any, unit: str = "", digits: int = 3) -> str:
     return "n/a" if not isinstance(v, (int, float)) or not math.isfinite(v) else f"{v:.{digits}f}{unit}"
 
 
+MARGIN_PAD_IN = 0.1  # between a decoration and the figure's edge or the next axes
+MIN_AXES_IN = 0.4  # an axes thinner than this leaves its data no room: the figure grows instead
+
+
+def fit_margins(fig: Figure) -> None:
+    """Lay out a grid of axes in one pass: each side's margin is what its decorations reach beyond the axes.
+
+    Constrained layout measures every axes twice and then draws; this measures
+    the decorations (tick labels, axis labels, titles, legends, the suptitle)
+    once and sets the grid's margins and gaps from them, so a per-run pair
+    draws in about half the time. For figures whose grid is fixed (the
+    timeline, the trajectory); the experiment plot, whose columns vary, keeps
+    constrained layout. Where the decorations leave an axes under
+    MIN_AXES_IN, the figure grows until they fit.
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.legend import Legend
+    from matplotlib.transforms import Bbox
+
+    renderer = FigureCanvasAgg(fig).get_renderer()
+    dpi = fig.dpi
+    grids = {ax.get_subplotspec().get_gridspec() for ax in fig.axes if ax.get_subplotspec() is not None}
+    if len(grids) != 1:
+        raise ValueError("fit_margins lays out one grid of axes")
+    grid = next(iter(grids))
+    nrows, ncols = grid.get_geometry()
+    # the narrowest column and the lowest row, as a share of the mean: each must keep MIN_AXES_IN
+    widths, heights = np.asarray(grid.get_width_ratios() or [1.0] * ncols, float), \
+        np.asarray(grid.get_height_ratios() or [1.0] * nrows, float)
+    min_w, min_h = widths.min() / widths.mean(), heights.min() / heights.mean()
+    # per grid line, the furthest any decoration reaches past an axes edge on it (inches)
+    left, right = [0.0] * (ncols + 1), [0.0] * (ncols + 1)
+    below, above = [0.0] * (nrows + 1), [0.0] * (nrows + 1)
+    for ax in fig.axes:
+        spec = ax.get_subplotspec()
+        ax.apply_aspect()  # an equal-aspect axes sets its limits, and so its tick labels, as it draws
+        parts = [ax.xaxis.get_tightbbox(renderer), ax.yaxis.get_tightbbox(renderer)]
+        parts += [t.get_window_extent(renderer) for t in (ax.title, ax._left_title, ax._right_title) if t.get_text()]
+        parts += [c.get_window_extent(renderer) for c in ax.get_children() if isinstance(c, Legend)]
+        parts += [t.get_window_extent(renderer) for t in ax.texts if t.get_text()]  # e.g. phase names above
+        reach = Bbox.union([b for b in parts if b is not None and b.width > 0])
+        box = ax.get_window_extent(renderer)
+        cols, rows = spec.colspan, spec.rowspan
+        left[cols.start] = max(left[cols.start], (box.x0 - reach.x0) / dpi)
+        right[cols.stop] = max(right[cols.stop], (reach.x1 - box.x1) / dpi)
+        above[rows.start] = max(above[rows.start], (reach.y1 - box.y1) / dpi)
+        below[rows.stop] = max(below[rows.stop], (box.y0 - reach.y0) / dpi)
+    title = fig._suptitle  # its height, and the gap above it (suptitle's y)
+    title_in = 0.0
+    if title is not None and title.get_text():
+        title_in = title.get_window_extent(renderer).height / dpi + (1 - title.get_position()[1]) * fig.get_figheight()
+    pad = MARGIN_PAD_IN
+    margin_l, margin_r = left[0] + pad, right[ncols] + pad
+    margin_t, margin_b = above[0] + title_in + pad, below[nrows] + pad
+    gap_w = max((right[c] + left[c] for c in range(1, ncols)), default=0.0) + pad
+    gap_h = max((below[r] + above[r] for r in range(1, nrows)), default=0.0) + pad
+    width, height = fig.get_size_inches()
+    need_w = margin_l + margin_r + (ncols - 1) * gap_w + ncols * MIN_AXES_IN / min_w
+    need_h = margin_t + margin_b + (nrows - 1) * gap_h + nrows * MIN_AXES_IN / min_h
+    if need_w > width or need_h > height:
+        fig.set_size_inches(max(width, need_w), max(height, need_h))
+        width, height = fig.get_size_inches()
+    axes_w = (width - margin_l - margin_r - (ncols - 1) * gap_w) / ncols
+    axes_h = (height - margin_t - margin_b - (nrows - 1) * gap_h) / nrows
+    fig.subplots_adjust(left=margin_l / width, right=1 - margin_r / width, bottom=margin_b / height,
+                        top=1 - margin_t / height, wspace=gap_w / axes_w, hspace=gap_h / axes_h)
+
+
 COLLAPSED = "constrained_layout not applied"
 
 

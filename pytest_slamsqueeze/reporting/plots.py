@@ -116,8 +116,8 @@ def write_all(results_dir: Path, cells: list[dict[str, Any]], runs_drawn: str = 
     """Each experiment's metrics, and the runs' timelines and trajectories, into the results folder.
 
     ``runs_drawn`` says which runs get their pair: ``all``; ``failed``, only
-    those ``worth_a_look`` (a session's default: the pair costs about a second
-    of CPU per run, 3-4 % of a 25-second run's wall time, after the last test);
+    those ``worth_a_look`` (a session's default: the pair costs about 1.5 s of
+    CPU per run, 6 % of a 25-second run's wall time, after the last test);
     ``none`` draws nothing, not even the metrics. ``slamsqueeze report DIR``
     draws the rest later from the same files. Returns the files written; runs
     or experiments without the files a plot needs are skipped.

@@ -15,7 +15,8 @@ from matplotlib.transforms import blended_transform_factory
 
 from pytest_slamsqueeze.evaluation.results import FrameEvents, read_events
 from pytest_slamsqueeze.reporting.plotkit import (CAP_COLOUR, DISK_PANEL_MB, DROP_COLOUR, RunFolder, STYLE, colour,
-                                                  counter_rate, fmt, read_droplog, read_telemetry, save, with_breaks)
+                                                  counter_rate, fit_margins, fmt, read_droplog, read_telemetry, save,
+                                                  with_breaks)
 
 
 def caps_steps(phases: list[dict[str, Any]], key: str, t0: float,
@@ -164,7 +165,7 @@ def plot_timeline(run: RunFolder, path: Path | None = None) -> Path | None:
     kinds = ["cpu", "mem", "thr"] + (["disk"] if disk else []) + (["gpu"] if gpu else [])
     heights = [2.2, 1.5, 1.1] + [1.2] * (len(kinds) - 3) + [0.55]
     with matplotlib.rc_context(STYLE):
-        fig = Figure(figsize=(11, 1.25 + sum(heights)), layout="constrained")
+        fig = Figure(figsize=(11, 1.25 + sum(heights)))
         axes = list(fig.subplots(len(heights), 1, sharex=True, height_ratios=heights))
         for kind, ax in zip(kinds, axes):
             _draw_panel(kind, ax, tl, span, binding)
@@ -174,6 +175,7 @@ def plot_timeline(run: RunFolder, path: Path | None = None) -> Path | None:
         axes[0].set_xlim(*span)
         axes[0].legend(loc="upper left", bbox_to_anchor=(1.005, 1.0), borderaxespad=0, frameon=False)
         fig.suptitle(f"{run.name}: resource timeline\n{_run_line(run.result)}", fontsize=10)
+        fit_margins(fig)
         return save(fig, path or run.path / "timeline.png")
 
 

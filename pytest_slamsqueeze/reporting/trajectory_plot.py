@@ -15,8 +15,8 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
 
 from pytest_slamsqueeze.reporting.plotkit import (DROP_COLOUR, EST_COLOUR, GAP_FRAMES, GT_COLOUR, RunFolder,
-                                                  SHADE_FRAMES, STYLE, fmt, frame_interval, pose_gaps, read_droplog,
-                                                  read_tum_file, save, with_breaks)
+                                                  SHADE_FRAMES, STYLE, fit_margins, fmt, frame_interval, pose_gaps,
+                                                  read_droplog, read_tum_file, save, with_breaks)
 
 
 @dataclass
@@ -94,7 +94,7 @@ def plot_trajectory(run: RunFolder, path: Path | None = None) -> Path | None:
     breaks = len(pose_gaps(est[:, 0], data.max_gap, data.window))
     gaps = pose_gaps(est[:, 0], SHADE_FRAMES * data.interval, data.window)
     with matplotlib.rc_context(STYLE):
-        fig = Figure(figsize=(12, 5.6), layout="constrained")
+        fig = Figure(figsize=(12, 5.6))
         grid = fig.add_gridspec(3, 2, width_ratios=[1.0, 1.25])
         top = fig.add_subplot(grid[:, 0])
         _top_view(top, gt, est, data)
@@ -122,6 +122,7 @@ def plot_trajectory(run: RunFolder, path: Path | None = None) -> Path | None:
                      f"SPE {fmt(r.get('spe_m'), ' m')} \u00b7 K {r.get('poses', len(est))} poses \u00b7 "
                      f"pose gaps: {breaks} over {GAP_FRAMES:g} frames (not joined), {len(gaps)} over "
                      f"{SHADE_FRAMES:g} (shaded), longest {longest:.2f} s" + _failure_note(r), fontsize=10)
+        fit_margins(fig)
         return save(fig, path or run.path / "trajectory.png")
 
 

@@ -199,7 +199,8 @@ def add_options(parser: pytest.Parser) -> None:
     group = parser.getgroup("slamsqueeze", "SLAM runs under resource constraints (pytest-slamsqueeze)")
     for o in OPTIONS:
         default_text = o.default if not isinstance(o.default, list) else ", ".join(o.default)
-        help_text = f"{o.help} [env {o.env}; ini {o.dest}; default: {default_text}]"
+        # argparse expands %-formats in help texts: a literal "ate%=20" broke ``pytest --help``
+        help_text = f"{o.help} [env {o.env}; ini {o.dest}; default: {default_text}]".replace("%", "%%")
         if o.flag:
             group.addoption(o.cli, action="store_const", const="true", dest=o.dest, default=None, help=help_text)
         elif o.multiple:
