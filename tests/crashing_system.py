@@ -69,7 +69,7 @@ class FaultSystem(SystemAdapter):
     Options (from ``prepare``, which reads ``$FAULT_SYSTEM`` as JSON, or set in the spec):
     ``fault`` one of segfault, sigkill, oom, hang, exception, exit, lost, no-save, hang-at-start,
     spawn-and-hang (a child process that hangs too); ``at`` the frame it happens at; ``work_ms``
-    CPU work per frame; ``allocate_mb`` for oom.
+    CPU work per frame; ``start_work_ms`` CPU work in ``start``; ``allocate_mb`` for oom.
     """
 
     name = "faults"
@@ -96,13 +96,12 @@ class FaultSystem(SystemAdapter):
         self._gt = read_tum(options["groundtruth"]) if options.get("groundtruth") else None
         if self._fault == "hang-at-start":
             time.sleep(3600)
+        _spin(float(options.get("start_work_ms", 0)))  # a start-up that loads something (a vocabulary)
 
     def track(self, frame, images, imu):
         if self._fault and frame.index >= self._at:
             self._inject(self._fault)
-        end = time.thread_time() + float(self._options.get("work_ms", 2)) / 1000
-        while time.thread_time() < end:
-            pass
+        _spin(float(self._options.get("work_ms", 2)))
         if self._gt is not None and len(self._gt):
             j = int(np.argmin(np.abs(self._gt.stamps - frame.stamp)))
             xyz, q = tuple(self._gt.xyz[j]), tuple(self._gt.quat_wxyz[j])
@@ -140,3 +139,10 @@ class FaultSystem(SystemAdapter):
         with open(trajectory_path, "w") as fh:
             for stamp, xyz, q in self._poses:
                 fh.write(format_tum_line(stamp, xyz, q))
+
+
+def _spin(ms: float) -> None:
+    """Use ``ms`` of this thread's CPU time (a cap stretches the wall time it takes)."""
+    end = time.thread_time() + ms / 1000
+    while time.thread_time() < end:
+        pass

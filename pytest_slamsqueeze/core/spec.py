@@ -67,6 +67,9 @@ class Phase:
     until_share: float | None = None  # 0..1 of the selection; None in a run spec (resolved to until_frame)
 
 
+GO_FILE = "go"
+
+
 @dataclass
 class RunSpec:
     run_id: str
@@ -79,6 +82,9 @@ class RunSpec:
     telemetry_interval_s: float = 0.1
     env: dict[str, str] = field(default_factory=dict)
     labels: dict[str, Any] = field(default_factory=dict)  # cell, repeat, column: for reports only
+    # once ready, the runner waits for GO_FILE in out_dir before its clock starts: the orchestrator
+    # applies the CPU cap in between (run.orchestrator: start-up is not what a CPU cap measures)
+    start_gate: bool = False
 
     def to_json(self) -> str:
         d = asdict(self)

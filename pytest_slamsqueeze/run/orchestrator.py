@@ -16,6 +16,8 @@ per-phase statistics in ``run.phases``, and how a failed run failed in
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import os
 import time
 from dataclasses import dataclass
@@ -33,7 +35,7 @@ from pytest_slamsqueeze.datasets.base import FrameRef, Sequence
 from pytest_slamsqueeze.evaluation.results import RunResult, handoff_jitter_ms, read_events, write_droplog
 from pytest_slamsqueeze.run import verify, watch
 from pytest_slamsqueeze.run.runtime import LocalRuntime, Runtime
-from pytest_slamsqueeze.core.spec import RunSpec
+from pytest_slamsqueeze.core.spec import GO_FILE, RunSpec
 from pytest_slamsqueeze.run.telemetry import GpuProbe, ProcessTree, Sampler
 from pytest_slamsqueeze.core.trajectory import (Trajectory, quat_wxyz_to_rotation, read_tum, rotation_to_quat_wxyz,
                                                 write_tum)
@@ -113,6 +115,9 @@ class Orchestrator:
             result.valid, result.invalid_reason = False, owner
             result.failure, result.outcome = f"invalid run: {owner}", "failed"
             return result
+        first_caps = capkinds.of(spec.phases[0].caps, capkinds.CGROUP)
+        if self.cg is not None and "cpu" in first_caps and self._gates(spec):
+            spec = dataclasses.replace(spec, start_gate=True)
         spec_path = spec.write()
         result.caps = dict(spec.phases[0].caps)
         cpus, system_cpus, workload_cpus = self._cores(spec, result)
@@ -141,8 +146,8 @@ class Orchestrator:
                 capset = CapSet(group, disk_path=spec.dataset.path)
             elif any(capkinds.of(p.caps, capkinds.CGROUP) for p in spec.phases):
                 raise CapUnavailable(self.cgroup_reason or "cgroups are not available on this host")
-            if capset is not None:
-                capset.set(capkinds.of(spec.phases[0].caps, capkinds.CGROUP))
+            if capset is not None:  # with a start gate, the CPU cap waits for the system's ready
+                capset.set({k: v for k, v in first_caps.items() if k != "cpu"} if spec.start_gate else first_caps)
             sampler = Sampler({}, spec.telemetry_interval_s, out / "telemetry.csv",
                               pids=lambda name: self._pids(name, group, workloads), gpu=GpuProbe())
             wctx = WorkloadContext(out_dir=out, dataset_kind=spec.dataset.kind, dataset_path=spec.dataset.path,
@@ -178,6 +183,8 @@ class Orchestrator:
                 if progress.ready is not None and phase_started is None:
                     phase_started = progress.ready
                     transitions[0]["t"] = progress.ready
+                    if spec.start_gate and capset is not None:
+                        result.telemetry["start_gate"] = open_gate(capset, first_caps, out, progress.ready)
                 stalled = guard.check(progress.events, progress.ready is not None, now, progress.last_delivered)
                 if stalled:
                     break
@@ -200,7 +207,8 @@ class Orchestrator:
                         phase_started = time.monotonic()
                         transitions.append({"phase": phase.name, "index": phase_index, "t": phase_started,
                                             "frame": frame, "caps": dict(phase.caps)})
-                time.sleep(self.poll_s if phase_index + 1 < len(spec.phases) else self.idle_poll_s)
+                waiting = phase_index + 1 < len(spec.phases) or (spec.start_gate and phase_started is None)
+                time.sleep(self.poll_s if waiting else self.idle_poll_s)
             else:
                 _check_workloads(workloads)  # one that died in the last moments still counts
             if capset is not None:
@@ -241,6 +249,10 @@ class Orchestrator:
                 result.warnings.append(f"summary.json not written: {exc}")
                 result.artifacts.pop("summary", None)
         return result
+
+    def _gates(self, spec: RunSpec) -> bool:
+        """Whether this run's runner can wait for the go: the Python runner, started here."""
+        return not spec.system.runner and self.runtime.name == "local"
 
     def _cores(self, spec: RunSpec, result: RunResult) -> tuple[list[int] | None, list[int] | None, list[int] | None]:
         """(all cores of the run, the system's, the workloads'); with ``isolate``, disjoint ones."""
@@ -352,6 +364,26 @@ class Orchestrator:
         classify(result, status, timed_out, oom, spec, stalled)
 
 
+def open_gate(capset: CapSet, caps: dict[str, Any], out: Path, ready: float) -> dict[str, Any]:
+    """Apply the first phase's CPU cap, read it back, then let the runner's clock start.
+
+    The system's start-up (interpreter, imports, vocabulary and settings)
+    runs before any frame and is in no metric; under a 0.5-core cap it took
+    1.4-1.8 s instead of 0.65 s, on each run. So the CPU cap starts at ready,
+    and the runner delivers no frame until ``go`` exists, which is written
+    only once the cap reads back as set: a cap that did not take raises
+    here (CapNotApplied) and the run is invalid. The other caps hold from
+    the spawn. Returns what ``go`` records: when, and the cap read back.
+    """
+    active = capset.set(caps)
+    opened = time.monotonic()
+    record = {"ready": ready, "capped": opened, "gate_s": opened - ready, "cpu": active.get("cpu")}
+    tmp = out / f".{GO_FILE}.tmp"
+    tmp.write_text(json.dumps(record))
+    tmp.replace(out / GO_FILE)  # whole or absent: the runner may see it at any moment
+    return record
+
+
 def evict_from_page_cache(frames: list[FrameRef]) -> int:
     """Drop the selection's images from the page cache, so a read cap meets real disk reads.
 
@@ -363,8 +395,6 @@ def evict_from_page_cache(frames: list[FrameRef]) -> int:
 
 
 def _read_json(path: Path) -> dict[str, Any]:
-    import json
-
     try:
         return json.loads(path.read_text())
     except (OSError, ValueError):

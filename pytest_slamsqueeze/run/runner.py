@@ -8,7 +8,8 @@ produced. The orchestrator derives the drop log and the metrics from those
 files; the runner never computes a metric.
 
 ``events.csv`` columns: ``event,index,stamp,arrival_s,time_s,state,pose_valid``
-with ``event`` one of ``ready`` (the system is loaded; the clock may start),
+with ``event`` one of ``ready`` (the system is loaded; the clock may start, after the
+orchestrator's ``go`` where the spec has a ``start_gate``),
 ``deliver`` (time_s = hand-off), ``drop`` (time_s = when dropped), ``done``
 (time_s = when the system returned the frame, i.e. its next request) and
 ``end``. Times are CLOCK_MONOTONIC seconds, shared with the orchestrator.
@@ -31,12 +32,13 @@ from pytest_slamsqueeze.core.files import write_json_atomic
 from pytest_slamsqueeze.run.adapter import load_adapter
 from pytest_slamsqueeze.datasets import open_dataset
 from pytest_slamsqueeze.run.deadline import DeadlineIterator, Delivery
-from pytest_slamsqueeze.core.spec import RunSpec
+from pytest_slamsqueeze.core.spec import GO_FILE, RunSpec
 from pytest_slamsqueeze.core.trajectory import format_tum_line
 
 EVENTS_HEADER = "event,index,stamp,arrival_s,time_s,state,pose_valid\n"
 EXIT_SYSTEM_ERROR = 3
 EXIT_TERMINATED = 143
+GO_TIMEOUT_S = 60.0
 
 
 class _Terminated(Exception):
@@ -69,6 +71,19 @@ class EventLog:
         self._fh.close()
 
 
+def await_go(path: Path, timeout_s: float = GO_TIMEOUT_S) -> None:
+    """Wait, idle, for the orchestrator's go: the CPU cap is then in force and the clock may start.
+
+    Polled every half millisecond: the wait lasts one orchestrator poll (a few
+    ms) and must not delay the first frame more than that.
+    """
+    give_up = time.monotonic() + timeout_s
+    while not path.exists():
+        if time.monotonic() > give_up:
+            raise RuntimeError(f"no go from the orchestrator ({path}) {timeout_s:g} s after ready")
+        time.sleep(0.0005)
+
+
 def _sequential(n: int) -> Iterator[Delivery]:
     """The paper's "no deadline" baseline: every frame, whenever the system asks."""
     for i in range(n):
@@ -97,6 +112,8 @@ def run(spec: RunSpec) -> int:
         imu = sequence.imu() if sensor.endswith("inertial") else np.zeros((0, 7))
         adapter.start(spec.system.options, sensor, calibration)
         events.write("ready", t=time.monotonic())
+        if spec.start_gate:
+            await_go(out / GO_FILE)
         d = spec.deadline
         if d.enabled:
             rate = d.rate_hz or calibration.rate_hz
