@@ -61,13 +61,16 @@ def test_the_cpu_cap_starts_at_ready_and_holds_from_the_first_frame(session, tum
     assert r.telemetry["slam"]["cpu_mean_cores"] <= CAP * 1.05
 
 
-def test_a_runner_that_cannot_wait_for_go_is_capped_from_its_spawn(session, tum, tmp_path):
-    """``system.runner`` set (as a C++ runner's is): no gate, the start-up runs under the cap."""
+@pytest.mark.parametrize("why", ["own runner", "--squeeze-cap-startup"])
+def test_a_runner_that_cannot_wait_for_go_or_is_told_not_to_is_capped_from_its_spawn(session, tum, tmp_path, why):
+    """``system.runner`` set (as a C++ runner's is), or the user's ``cap_startup``: no gate, the
+    start-up runs under the cap."""
     out = tmp_path / "spawned"
     spec = spec_for(out, tum, caps={"cpu": CAP}, start_work_ms=START_MS)
-    spec = dataclasses.replace(spec, system=dataclasses.replace(
-        spec.system, runner=[sys.executable, "-m", "pytest_slamsqueeze.run.runner"]))
-    r = execute(session, spec, tum)
+    if why == "own runner":
+        spec = dataclasses.replace(spec, system=dataclasses.replace(
+            spec.system, runner=[sys.executable, "-m", "pytest_slamsqueeze.run.runner"]))
+    r = execute(session, spec, tum, cap_startup=why != "own runner")
     assert r.outcome == "succeeded" and r.valid, (r.failure, r.invalid_reason)
     assert not (out / "go").exists() and "start_gate" not in r.telemetry
     assert _throttled_by(out / "telemetry.csv", read_events(out / "events.csv").ready) > 0

@@ -84,7 +84,8 @@ class Orchestrator:
     runner's progress so far (it must return quickly; the surface draws it in the terminal).
     ``stall_s``: no runner progress for that long fails the run as stalled (None: off);
     ``quiet``: the quiet-host check's thresholds; ``isolate``: disjoint cores for
-    the harness, the system and the workloads (see ``watch.isolate``).
+    the harness, the system and the workloads (see ``watch.isolate``); ``cap_startup``: the CPU
+    cap from the runner's spawn, not from its ready (``open_gate``).
     """
 
     on_progress: Callable[[RunSpec, Progress, float], None] | None = None
@@ -92,7 +93,7 @@ class Orchestrator:
     def __init__(self, cgroups: CgroupSession | None, runtime: Runtime | None = None,
                  poll_s: float = 0.005, cgroup_reason: str | None = None, cpus: list[int] | None = None,
                  stall_s: float | None = watch.DEFAULT_STALL_S, quiet: watch.HostLoad | None = None,
-                 isolate: bool = False, idle_poll_s: float = 0.05) -> None:
+                 isolate: bool = False, idle_poll_s: float = 0.05, cap_startup: bool = False) -> None:
         # poll_s while a phase change may come (a frame-indexed change must land on its frame); idle_poll_s
         # in the last phase, where the loop only watches: at 200 Hz it took CPU from the run on a small host
         self.idle_poll_s = max(idle_poll_s, poll_s)
@@ -104,6 +105,7 @@ class Orchestrator:
         self.stall_s = stall_s
         self.quiet = quiet or watch.HostLoad()
         self.isolate = isolate
+        self.cap_startup = cap_startup
 
     def execute(self, spec: RunSpec, ctx: RunContext) -> RunResult:
         out = Path(spec.out_dir)
@@ -252,7 +254,7 @@ class Orchestrator:
 
     def _gates(self, spec: RunSpec) -> bool:
         """Whether this run's runner can wait for the go: the Python runner, started here."""
-        return not spec.system.runner and self.runtime.name == "local"
+        return not self.cap_startup and not spec.system.runner and self.runtime.name == "local"
 
     def _cores(self, spec: RunSpec, result: RunResult) -> tuple[list[int] | None, list[int] | None, list[int] | None]:
         """(all cores of the run, the system's, the workloads'); with ``isolate``, disjoint ones."""

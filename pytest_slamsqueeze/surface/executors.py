@@ -64,12 +64,12 @@ class Executors:
         return self._orchestrator
 
     def _watching(self) -> dict[str, Any]:
-        """The orchestrator's watch settings: stall guard, quiet-host threshold, isolation."""
+        """The orchestrator's watch settings: stall guard, quiet-host threshold, isolation, start-up cap."""
         from pytest_slamsqueeze.run.watch import HostLoad
 
         stall = float(self.settings["stall-timeout"])
         return {"stall_s": stall or None, "quiet": HostLoad(max_cores=float(self.settings["quiet-cores"])),
-                "isolate": bool(self.settings["isolate"])}
+                "isolate": bool(self.settings["isolate"]), "cap_startup": bool(self.settings["cap-startup"])}
 
     def podman_orchestrator(self) -> Orchestrator:
         """Runs in containers: the same orchestrator, a runtime that starts ``podman run`` in the

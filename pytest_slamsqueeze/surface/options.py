@@ -192,6 +192,8 @@ OPTIONS = [
            "'host not quiet' (! in the tables, slam.warnings)", default=0.25, type=_nonneg_float),
     Option("isolate", "pin the harness, the system and the workloads to disjoint cores (needs 2 cores, 3 with "
            "workloads; says so when the host has fewer)", default=False, type=_bool, flag=True),
+    Option("cap-startup", "apply the CPU cap from the runner's spawn, so the system's start-up runs under it too "
+           "(default: from the system's ready, before its first frame)", default=False, type=_bool, flag=True),
 ]
 
 
