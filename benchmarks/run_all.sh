@@ -20,7 +20,10 @@ fi
     echo "== harness overhead: harness vs bare loop";       nice -n 5 $PY benchmarks/bench_harness.py $HARNESS
     echo "== ORB-SLAM3 track time (context)";               nice -n 5 $PY benchmarks/bench_orbslam3.py
     echo "== start-up parsing: IMU by NumPy vs line parser"; nice -n 5 $PY benchmarks/bench_parsers.py
-    echo "== session wall vs camera time (quick start)";   nice -n 5 $PY benchmarks/bench_session.py $SESSION
+    KEPT=$(mktemp -d)
+    echo "== session wall vs camera time (quick start)";   nice -n 5 $PY benchmarks/bench_session.py $SESSION --keep "$KEPT/session"
+    echo "== per-run plots: one-pass layout vs constrained"; nice -n 5 $PY benchmarks/bench_plots.py "$KEPT/session" --runs 12
+    rm -rf "$KEPT"
     if command -v podman >/dev/null; then
         echo "== container start-up per run";              nice -n 5 $PY benchmarks/bench_container_startup.py
     fi

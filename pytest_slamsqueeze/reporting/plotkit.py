@@ -238,6 +238,12 @@ MARGIN_PAD_IN = 0.1  # between a decoration and the figure's edge or the next ax
 MIN_AXES_IN = 0.4  # an axes thinner than this leaves its data no room: the figure grows instead
 
 
+def _labelled(axis: Any) -> bool:
+    params = axis.get_tick_params(which="major")
+    return bool(axis.label.get_text()) or any(params.get(k, False) for k in
+                                              ("labelbottom", "labeltop", "labelleft", "labelright"))
+
+
 def fit_margins(fig: Figure) -> None:
     """Lay out a grid of axes in one pass: each side's margin is what its decorations reach beyond the axes.
 
@@ -270,12 +276,14 @@ def fit_margins(fig: Figure) -> None:
     for ax in fig.axes:
         spec = ax.get_subplotspec()
         ax.apply_aspect()  # an equal-aspect axes sets its limits, and so its tick labels, as it draws
-        parts = [ax.xaxis.get_tightbbox(renderer), ax.yaxis.get_tightbbox(renderer)]
+        # an axis with neither tick labels nor a label (the upper panels of a shared x) reaches no
+        # further than its ticks: not measuring it saves the tick layout, the costly part
+        parts = [axis.get_tightbbox(renderer) for axis in (ax.xaxis, ax.yaxis) if _labelled(axis)]
         parts += [t.get_window_extent(renderer) for t in (ax.title, ax._left_title, ax._right_title) if t.get_text()]
         parts += [c.get_window_extent(renderer) for c in ax.get_children() if isinstance(c, Legend)]
         parts += [t.get_window_extent(renderer) for t in ax.texts if t.get_text()]  # e.g. phase names above
-        reach = Bbox.union([b for b in parts if b is not None and b.width > 0])
         box = ax.get_window_extent(renderer)
+        reach = Bbox.union([box] + [b for b in parts if b is not None and b.width > 0])
         cols, rows = spec.colspan, spec.rowspan
         left[cols.start] = max(left[cols.start], (box.x0 - reach.x0) / dpi)
         right[cols.stop] = max(right[cols.stop], (reach.x1 - box.x1) / dpi)
