@@ -249,8 +249,9 @@ def fit_margins(fig: Figure) -> None:
 
     Constrained layout measures every axes twice and then draws; this measures
     the decorations (tick labels, axis labels, titles, legends, the suptitle)
-    once and sets the grid's margins and gaps from them, so a per-run pair
-    draws in about half the time. For figures whose grid is fixed (the
+    once (not the axes that show no labels) and sets the grid's margins and
+    gaps from them: constrained layout takes 1.33-1.35x as long for the same
+    pair (benchmarks/bench_plots.py). For figures whose grid is fixed (the
     timeline, the trajectory); the experiment plot, whose columns vary, keeps
     constrained layout. Where the decorations leave an axes under
     MIN_AXES_IN, the figure grows until they fit.
