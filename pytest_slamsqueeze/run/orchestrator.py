@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 from pytest_slamsqueeze.core import capkinds
+from pytest_slamsqueeze.core.files import write_json_atomic
 from pytest_slamsqueeze.core.folders import claim_run_folder
 from pytest_slamsqueeze.evaluation import metrics
 from pytest_slamsqueeze.constraints import pagecache
@@ -380,9 +381,7 @@ def open_gate(capset: CapSet, caps: dict[str, Any], out: Path, ready: float) -> 
     active = capset.set(caps)
     opened = time.monotonic()
     record = {"ready": ready, "capped": opened, "gate_s": opened - ready, "cpu": active.get("cpu")}
-    tmp = out / f".{GO_FILE}.tmp"
-    tmp.write_text(json.dumps(record))
-    tmp.replace(out / GO_FILE)  # whole or absent: the runner may see it at any moment
+    write_json_atomic(out / GO_FILE, record)  # whole or absent: the runner may see it at any moment
     return record
 
 
