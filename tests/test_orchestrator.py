@@ -13,13 +13,17 @@ import os
 import sys
 from pathlib import Path
 
+import numpy as np
 import psutil
 import pytest
+from scipy.spatial.transform import Rotation
 
 from pytest_slamsqueeze.run.adapter import load_adapter
 from pytest_slamsqueeze.datasets import open_dataset
 from pytest_slamsqueeze.run.orchestrator import Orchestrator, RunContext
 from pytest_slamsqueeze.core.spec import DatasetSpec, DeadlineSpec, Phase, RunSpec, SystemSpec
+from pytest_slamsqueeze.core.trajectory import read_tum
+from pytest_slamsqueeze.evaluation.metrics import associate
 
 pytest.importorskip("pyorbslam3", reason="pyorbslam3 is not installed")
 cgroups = pytest.importorskip("pytest_slamsqueeze.constraints.cgroups")
@@ -74,6 +78,29 @@ def run(cg, tum, spec):
     return Orchestrator(cg).execute(spec, RunContext(seq, frames))
 
 
+def turn_and_miss_deg(out: Path) -> tuple[float, float]:
+    """RMS of the camera's turn from its first pose, and of the estimate's error in that turn (degrees).
+
+    A relative rotation's angle is the same in the body's and the camera's frame (a conjugation keeps it), so
+    this needs no hand-eye rotation and no alignment; an estimate that stands still misses the whole turn.
+    """
+    gt, est = read_tum(out / "groundtruth.txt"), read_tum(out / "trajectory.txt")
+    i_gt, i_est = associate(gt, est)
+
+    def turn(quat_wxyz: np.ndarray) -> np.ndarray:
+        r = Rotation.from_quat(quat_wxyz[:, [1, 2, 3, 0]])
+        return np.degrees((r[0].inv() * r).magnitude())
+
+    truth, estimate = turn(gt.quat_wxyz[i_gt]), turn(est.quat_wxyz[i_est])
+    return float(np.sqrt(np.mean(truth**2))), float(np.sqrt(np.mean((truth - estimate) ** 2)))
+
+
+# fr1/rpy's first 3 s turn ~98 degrees but move little: standing still scores 0.041 m of ATE there, and 52 uncapped
+# runs measured 0.022-0.064 m (CI saw 0.087) with a turn missed by 2.5-4.3 degrees RMS. The synthetic sequence
+# moves 0.28 m of standing-still ATE, so there the ATE bound is a tracking check of its own.
+ATE_BOUND_M = {"tum": 0.15, "synthetic": 0.05}
+
+
 def no_runner_left(out_dir: Path) -> bool:
     for p in psutil.process_iter(["cmdline"]):
         if any(str(out_dir) in part for part in (p.info["cmdline"] or [])):
@@ -85,8 +112,10 @@ def test_uncapped_run_tracks_and_keeps_every_file(cg, tum, options, tmp_path):
     r = run(cg, tum, spec_for(tmp_path, options, deadline=False, name="free"))
     assert r.outcome == "succeeded", r.failure
     assert r.frame_loss_pct == 0 and r.delivered == FRAMES
-    assert r.poses == FRAMES and r.ate_m is not None and r.ate_m < 0.05
+    assert r.poses == FRAMES and r.ate_m is not None and r.ate_m < ATE_BOUND_M[options["_kind"]], r.ate_m
     out = tmp_path / "free"
+    turned, missed = turn_and_miss_deg(out)
+    assert missed < 0.2 * turned, f"the camera turned {turned:.0f} deg RMS; the estimate missed {missed:.1f} deg"
     for name in ("spec.json", "events.csv", "droplog.csv", "poses_live.txt", "trajectory.txt", "telemetry.csv",
                  "summary.json", "groundtruth.txt", "trajectory_aligned.txt", "runner.log"):
         assert (out / name).is_file(), name
