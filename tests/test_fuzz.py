@@ -4,7 +4,9 @@ the file and line (or the field, or the option) that is wrong."""
 from __future__ import annotations
 
 import tempfile
+from contextlib import contextmanager
 from pathlib import Path
+from typing import Iterator
 
 import pytest
 
@@ -21,22 +23,24 @@ LINE = st.lists(NUMBER, min_size=0, max_size=14).flatmap(
 TEXT = st.one_of(st.lists(LINE, max_size=8).map("\n".join), st.text(max_size=200))
 
 
-def _write(text: str, name: str) -> Path:
-    folder = Path(tempfile.mkdtemp(prefix="fuzz-"))
-    path = folder / name
-    path.write_text(text, encoding="utf-8", errors="surrogatepass")
-    return path
+@contextmanager
+def _folder(prefix: str) -> Iterator[Path]:
+    """A folder per example, removed after it (hypothesis runs hundreds: tmp_path would keep them all)."""
+    with tempfile.TemporaryDirectory(prefix=prefix) as name:
+        yield Path(name)
 
 
 @FUZZ
 @given(TEXT, st.sampled_from(["tum", "euroc", "kitti"]))
 def test_trajectory_files_fail_naming_file_and_line(text, fmt):
-    path = _write(text, f"traj.{fmt}")
     reader = {"tum": read_tum, "euroc": read_euroc_csv, "kitti": read_kitti}[fmt]
-    try:
-        reader(path)
-    except TrajectoryFormatError as exc:
-        assert str(path) in str(exc), exc
+    with _folder("fuzz-") as folder:
+        path = folder / f"traj.{fmt}"
+        path.write_text(text, encoding="utf-8", errors="surrogatepass")
+        try:
+            reader(path)
+        except TrajectoryFormatError as exc:
+            assert str(path) in str(exc), exc
 
 
 SCENARIO = st.recursive(
@@ -66,15 +70,15 @@ def test_scenario_files_fail_naming_file_line_and_field(text):
 def test_tum_index_fails_naming_the_list_and_line(lines):
     from pytest_slamsqueeze.datasets import DatasetError, open_dataset
 
-    root = Path(tempfile.mkdtemp(prefix="fuzz-tum-"))
-    (root / "rgb").mkdir()
-    (root / "depth").mkdir()
-    (root / "rgb.txt").write_text("\n".join(lines), errors="surrogatepass")
-    (root / "depth.txt").write_text("1.0 depth/1.png\n")
-    try:
-        open_dataset("tum", root).frames
-    except DatasetError as exc:
-        assert str(root) in str(exc) or "rgb.txt" in str(exc), exc
+    with _folder("fuzz-tum-") as root:
+        (root / "rgb").mkdir()
+        (root / "depth").mkdir()
+        (root / "rgb.txt").write_text("\n".join(lines), errors="surrogatepass")
+        (root / "depth.txt").write_text("1.0 depth/1.png\n")
+        try:
+            open_dataset("tum", root).frames
+        except DatasetError as exc:
+            assert str(root) in str(exc) or "rgb.txt" in str(exc), exc
 
 
 @FUZZ

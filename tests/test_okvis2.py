@@ -88,6 +88,8 @@ def test_okvis2_tracks_the_start_of_the_synthetic_sequence(tmp_path, native_star
     result = Orchestrator(None).execute(spec, context)
     assert result.outcome == "succeeded", result.failure
     assert result.poses >= 55 and result.ate_m is not None and result.ate_m < 0.02, (result.poses, result.ate_m)
+    logs = sorted(p.name for p in (tmp_path / "okvis2").glob("okvis2_runner.*"))
+    assert any(".log.INFO." in name for name in logs), logs  # glog's files stay in the run folder, not /tmp
     seen = result.system_info["max_speed_mps_seen"]
     assert 0.05 < seen < 5, seen  # the sequence's camera moves at up to ~0.6 m/s
 

@@ -72,6 +72,8 @@ class Okvis2 : public ss::System {
   void start(const ss::RunSpec& spec, const ss::Sequence& sequence) override {
     if (spec.sensor != "stereo-inertial")
       throw std::invalid_argument("the OKVIS2 runner runs stereo-inertial, not " + spec.sensor);
+    // glog's files (a pair per run, /tmp by default) belong in the run folder with the run's other files
+    if (FLAGS_log_dir.empty()) FLAGS_log_dir = spec.out_dir;
     google::InitGoogleLogging("okvis2_runner");
     FLAGS_stderrthreshold = 1;  // warnings and errors into runner.log, not OKVIS2's per-frame INFO lines
     settings_ = spec.options.at("settings").get<std::string>();
