@@ -18,6 +18,12 @@
 //   - writes events.csv, poses_live.txt (line-flushed, appended),
 //     trajectory.txt (the system's finish()) and status.json (atomically:
 //     status.json.part, then rename) with runner.py's columns and formats,
+//   - where the spec has "start_gate": true, writes "ready" once the system is
+//     started and then waits, idle, for the file `go` in the run folder (the
+//     orchestrator applies the CPU cap in between, so start-up runs uncapped
+//     and every frame runs capped); no go within 60 s fails the run,
+//   - answers `RUNNER --contract` with one JSON line (the contract version and
+//     that it waits for go), so the orchestrator gates only runners that can,
 //   - on SIGTERM/SIGINT stops at the next frame boundary (or inside the
 //     iterator's wait), records "terminated by SIGTERM" and exits 143; an
 //     exception from the system or the dataset is recorded as "Type: what"
@@ -65,6 +71,9 @@ using json = nlohmann::json;
 constexpr int kExitUsage = 2;
 constexpr int kExitSystemError = 3;
 constexpr int kExitTerminated = 143;
+constexpr int kRunnerContract = 2;  // 2: the start gate (runner.py's CONTRACT)
+constexpr const char* kGoFile = "go";  // core/spec.py GO_FILE
+constexpr double kGoTimeoutS = 60.0;  // runner.py GO_TIMEOUT_S
 constexpr const char* kEventsHeader = "event,index,stamp,arrival_s,time_s,state,pose_valid\n";
 
 // ------------------------------------------------------------------ the spec
@@ -89,6 +98,7 @@ struct RunSpec {
   bool preload = false;
   DeadlineSpec deadline;
   std::string out_dir;
+  bool start_gate = false;
   json raw;  // the whole spec, for anything else a system wants
 };
 
@@ -113,6 +123,7 @@ inline RunSpec parse_spec(const json& j) {
   s.deadline.policy = d.value("policy", std::string("drop_oldest"));
   s.deadline.warmup = d.value("warmup", std::int64_t{0});
   s.out_dir = j.at("out_dir").get<std::string>();
+  s.start_gate = j.value("start_gate", false);
   return s;
 }
 
@@ -514,7 +525,7 @@ struct TrackOutput {
 class System {
  public:
   virtual ~System() = default;
-  // Load the system (vocabulary, settings); the camera clock starts after it.
+  // Load the system (vocabulary, settings); the camera clock (and, with a start gate, the CPU cap) starts after it.
   virtual void start(const RunSpec& spec, const Sequence& sequence) = 0;
   // With spec.dataset.preload: read these frames into memory now (before the clock).
   virtual void preload(const std::vector<FrameRef>& /*frames*/) {}
@@ -563,6 +574,21 @@ inline void interruptible_sleep_until(double t) {
   check_terminated();
 }
 
+// Waits for the orchestrator's go (the CPU cap is then in force); polled every half millisecond, as
+// runner.await_go, so the first frame waits one orchestrator poll and no more.
+inline void await_go(const fs::path& go, double timeout_s) {
+  const double give_up = steady_now() + timeout_s;
+  while (!fs::exists(go)) {
+    check_terminated();
+    if (steady_now() > give_up) {
+      char after[32];
+      std::snprintf(after, sizeof after, "%g", timeout_s);
+      throw std::runtime_error("no go from the orchestrator (" + go.string() + ") " + after + " s after ready");
+    }
+    std::this_thread::sleep_for(std::chrono::microseconds(500));
+  }
+}
+
 inline std::string type_name(const std::exception& e) {
   int status = 0;
   const char* mangled = typeid(e).name();
@@ -608,6 +634,7 @@ inline int run_spec(const RunSpec& spec, System& system) {
     if (spec.preload) system.preload(frames);
     detail::check_terminated();
     events.write("ready", {}, NAN, NAN, steady_now());
+    if (spec.start_gate) detail::await_go(out / kGoFile, kGoTimeoutS);
     const auto n = static_cast<std::int64_t>(frames.size());
     std::optional<DeadlineIterator> it;
     if (spec.deadline.enabled) {
@@ -663,6 +690,10 @@ inline int run_spec(const RunSpec& spec, System& system) {
 
 // A C++ runner's main(): `RUNNER SPEC.json`.
 inline int run(int argc, char** argv, System& system) {
+  if (argc == 2 && std::string(argv[1]) == "--contract") {
+    std::printf("{\"runner_contract\": %d, \"start_gate\": true}\n", kRunnerContract);
+    return 0;
+  }
   if (argc != 2) {
     std::fprintf(stderr, "usage: %s SPEC.json\n", argc > 0 ? argv[0] : "runner");
     return kExitUsage;

@@ -52,6 +52,24 @@ int main() {
       "deadline": {"enabled": true, "rate_hz": null, "capacity": 2, "policy": "drop_newest", "warmup": 1}})"));
   CHECK(spec.first == 3 && !spec.count && !spec.deadline.rate_hz && spec.deadline.policy == "drop_newest");
   CHECK(spec.options.at("k") == 1 && spec.deadline.warmup == 1);
+  CHECK(!spec.start_gate);  // a spec from before the start gate: the clock starts at ready
+  auto gated = ss::parse_spec(ss::json::parse(R"({"run_id": "g", "out_dir": "/tmp/x", "start_gate": true,
+      "system": {"name": "s", "sensor": "stereo"}, "dataset": {"kind": "euroc", "path": "/d"}, "deadline": {}})"));
+  CHECK(gated.start_gate);
+
+  // no go within the timeout fails the run, naming the file; a go that is there lets it start
+  const ss::fs::path gate_dir = ss::fs::temp_directory_path() / ("ss_test_gate_" + std::to_string(::getpid()));
+  ss::fs::create_directories(gate_dir);
+  bool gave_up = false;
+  try {
+    ss::detail::await_go(gate_dir / ss::kGoFile, 0.05);
+  } catch (const std::runtime_error& e) {
+    gave_up = std::string(e.what()) == "no go from the orchestrator (" + (gate_dir / "go").string() + ") 0.05 s after ready";
+  }
+  CHECK(gave_up);
+  { std::ofstream(gate_dir / ss::kGoFile) << "{}"; }
+  ss::detail::await_go(gate_dir / ss::kGoFile, 0.05);
+  ss::fs::remove_all(gate_dir);
 
   // events.csv: the header once, empty fields for missing values, 9/6 decimals
   const ss::fs::path dir = ss::fs::temp_directory_path() / ("ss_test_runner_" + std::to_string(::getpid()));

@@ -49,14 +49,19 @@ def _why_not_buildable() -> str | None:
     return None
 
 
-@pytest.fixture(scope="module")
-def binary() -> Path:
+def build_trivial() -> Path:
+    """The C++ trivial system (``make -C native runners``), or a skip saying what building it lacks."""
     reason = _why_not_buildable()
     if reason:
         pytest.skip(reason)
     proc = subprocess.run(["make", "-C", str(trivial_system.NATIVE), "runners"], capture_output=True, text=True)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     return trivial_system.BINARY
+
+
+@pytest.fixture(scope="module")
+def binary() -> Path:
+    return build_trivial()
 
 
 def test_cpp_self_test_of_the_contract(binary):

@@ -11,8 +11,11 @@
 //             a camera period from any arrival, so drop sets do not depend on
 //             microseconds of scheduling
 //   fail_at   throw at this frame index (tests the error path)
+//   start_busy_s  CPU-busy seconds in start(), as a real system's vocabulary load (tests the start gate)
 //   first_stamp  poses are x = stamp - first_stamp (default: the sequence's first stamp)
 // Build: make -C native   (needs nlohmann-json3-dev)
+#include <time.h>
+
 #include <chrono>
 #include <cmath>
 #include <stdexcept>
@@ -31,6 +34,9 @@ class TrivialSystem : public ss::System {
     phase_hz_ = spec.options.value("phase_hz", 0.0);
     fail_at_ = spec.options.value("fail_at", std::int64_t{-1});
     first_stamp_ = spec.options.value("first_stamp", sequence.frames.front().stamp);
+    const double cpu_until = cpu_now() + spec.options.value("start_busy_s", 0.0);
+    while (cpu_now() < cpu_until) {
+    }  // CPU time, not wall time: under a cap it takes longer, as a real start-up would
   }
 
   ss::TrackOutput track(const ss::FrameRef& frame, const std::vector<ss::ImuSample>& imu) override {
@@ -55,6 +61,12 @@ class TrivialSystem : public ss::System {
   ss::json info() override { return {{"system", "trivial"}, {"imu_samples", imu_samples_}}; }
 
  private:
+  static double cpu_now() {
+    timespec ts{};
+    clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &ts);
+    return static_cast<double>(ts.tv_sec) + 1e-9 * static_cast<double>(ts.tv_nsec);
+  }
+
   double busy_s_ = 0.0, phase_hz_ = 0.0, first_stamp_ = 0.0;
   double t0_ = std::nan("");
   std::int64_t fail_at_ = -1;

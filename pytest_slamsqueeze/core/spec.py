@@ -68,6 +68,8 @@ class Phase:
 
 
 GO_FILE = "go"
+#: what a runner answers to ``RUNNER --contract``; 2 is the first with the start gate (``RunSpec.start_gate``)
+RUNNER_CONTRACT = 2
 
 
 @dataclass

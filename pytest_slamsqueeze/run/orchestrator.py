@@ -34,7 +34,7 @@ from pytest_slamsqueeze.constraints.cgroups import Group
 from pytest_slamsqueeze.constraints.cgroups import Session as CgroupSession
 from pytest_slamsqueeze.datasets.base import FrameRef, Sequence
 from pytest_slamsqueeze.evaluation.results import RunResult, handoff_jitter_ms, read_events, write_droplog
-from pytest_slamsqueeze.run import verify, watch
+from pytest_slamsqueeze.run import contract, verify, watch
 from pytest_slamsqueeze.run.runtime import LocalRuntime, Runtime
 from pytest_slamsqueeze.core.spec import GO_FILE, RunSpec
 from pytest_slamsqueeze.run.telemetry import GpuProbe, ProcessTree, Sampler
@@ -254,8 +254,11 @@ class Orchestrator:
         return result
 
     def _gates(self, spec: RunSpec) -> bool:
-        """Whether this run's runner can wait for the go: the Python runner, started here."""
-        return not self.cap_startup and not spec.system.runner and self.runtime.name == "local"
+        """Whether this run's runner can wait for the go: started here, and the Python runner or an
+        executable that says it waits (``run.contract``: a C++ runner on the current header)."""
+        if self.cap_startup or self.runtime.name != "local":
+            return False
+        return not spec.system.runner or contract.waits_for_go(spec.system.runner, spec.env)
 
     def _cores(self, spec: RunSpec, result: RunResult) -> tuple[list[int] | None, list[int] | None, list[int] | None]:
         """(all cores of the run, the system's, the workloads'); with ``isolate``, disjoint ones."""

@@ -18,6 +18,7 @@ orchestrator's ``go`` where the spec has a ``start_gate``),
 from __future__ import annotations
 
 import ctypes
+import json
 import os
 import signal
 import sys
@@ -32,7 +33,7 @@ from pytest_slamsqueeze.core.files import write_json_atomic
 from pytest_slamsqueeze.run.adapter import load_adapter
 from pytest_slamsqueeze.datasets import open_dataset
 from pytest_slamsqueeze.run.deadline import DeadlineIterator, Delivery
-from pytest_slamsqueeze.core.spec import GO_FILE, RunSpec
+from pytest_slamsqueeze.core.spec import GO_FILE, RUNNER_CONTRACT, RunSpec
 from pytest_slamsqueeze.core.trajectory import format_tum_line
 
 EVENTS_HEADER = "event,index,stamp,arrival_s,time_s,state,pose_valid\n"
@@ -154,6 +155,9 @@ def run(spec: RunSpec) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
+    if argv == ["--contract"]:
+        print(json.dumps({"runner_contract": RUNNER_CONTRACT, "start_gate": True}))
+        return 0
     if len(argv) != 1:
         print("usage: slamsqueeze run SPEC.json", file=sys.stderr)
         return 2
