@@ -83,7 +83,7 @@ def test_tum_index_fails_naming_the_list_and_line(lines):
 
 @FUZZ
 @given(st.sampled_from(["repeats", "rate", "capacity", "policy", "warmup", "timeout", "tolerance", "save",
-                        "stall-timeout", "quiet-cores", "telemetry-interval", "first-frame"]),
+                        "stall-timeout", "quiet-cores", "slow-host", "telemetry-interval", "first-frame"]),
        st.text(max_size=30))
 def test_option_strings_fail_naming_the_option(name, raw):
     from pytest_slamsqueeze.surface.options import OPTIONS, OptionError, _convert

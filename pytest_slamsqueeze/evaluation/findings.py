@@ -106,8 +106,8 @@ class Context:
         if not self.not_quiet_runs:
             return None
         return (f"{self.not_quiet_runs} of {self.checked_runs} runs carried the quiet-host warning (other programs "
-                "used CPU beside the run, or the VM's host stole it): their frame loss, CPU use and tracking "
-                "failures include that contention")
+                "used CPU beside the run, the VM's host stole it, or its cores ran slower): their frame loss, CPU "
+                "use and tracking failures include that contention")
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)

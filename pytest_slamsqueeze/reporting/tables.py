@@ -82,7 +82,8 @@ def tables(cells: list[dict[str, Any]]) -> list[Table]:
         notes = ["* cap above this host's cores: not binding"] if col.endswith("*") else []
         notes += [f"vocabulary of {row}: {v}" for v in vocabularies(cell)]
         if not_quiet(cell):
-            notes.append(f"{NOT_QUIET_MARK} the host was not quiet during a run (others used its CPU; see slam.warnings)")
+            notes.append(f"{NOT_QUIET_MARK} the host was not quiet during a run (others used its CPU, or it ran "
+                         "slower; see slam.warnings)")
         table.notes += [n for n in notes if n not in table.notes]
     for key, table in by_key.items():
         table.columns = sorted(order[key], key=lambda c: (order[key][c], c))

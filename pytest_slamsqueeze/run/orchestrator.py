@@ -35,6 +35,7 @@ from pytest_slamsqueeze.constraints.cgroups import Session as CgroupSession
 from pytest_slamsqueeze.datasets.base import FrameRef, Sequence
 from pytest_slamsqueeze.evaluation.results import RunResult, handoff_jitter_ms, read_events, write_droplog
 from pytest_slamsqueeze.run import contract, verify, watch
+from pytest_slamsqueeze.run.hostspeed import HostSpeed
 from pytest_slamsqueeze.run.runtime import LocalRuntime, Runtime
 from pytest_slamsqueeze.core.spec import GO_FILE, RunSpec
 from pytest_slamsqueeze.run.telemetry import GpuProbe, ProcessTree, Sampler
@@ -84,7 +85,8 @@ class Orchestrator:
     ``on_progress(spec, progress, elapsed_s)``, when set, is called from the poll loop with the
     runner's progress so far (it must return quickly; the surface draws it in the terminal).
     ``stall_s``: no runner progress for that long fails the run as stalled (None: off);
-    ``quiet``: the quiet-host check's thresholds; ``isolate``: disjoint cores for
+    ``quiet``: the quiet-host check's thresholds; ``speed``: the host-speed probe and the session's
+    fastest (``hostspeed``); ``isolate``: disjoint cores for
     the harness, the system and the workloads (see ``watch.isolate``); ``cap_startup``: the CPU
     cap from the runner's spawn, not from its ready (``open_gate``).
     """
@@ -94,7 +96,8 @@ class Orchestrator:
     def __init__(self, cgroups: CgroupSession | None, runtime: Runtime | None = None,
                  poll_s: float = 0.005, cgroup_reason: str | None = None, cpus: list[int] | None = None,
                  stall_s: float | None = watch.DEFAULT_STALL_S, quiet: watch.HostLoad | None = None,
-                 isolate: bool = False, idle_poll_s: float = 0.05, cap_startup: bool = False) -> None:
+                 isolate: bool = False, idle_poll_s: float = 0.05, cap_startup: bool = False,
+                 speed: HostSpeed | None = None) -> None:
         # poll_s while a phase change may come (a frame-indexed change must land on its frame); idle_poll_s
         # in the last phase, where the loop only watches: at 200 Hz it took CPU from the run on a small host
         self.idle_poll_s = max(idle_poll_s, poll_s)
@@ -105,6 +108,7 @@ class Orchestrator:
         self.cpus = cpus
         self.stall_s = stall_s
         self.quiet = quiet or watch.HostLoad()
+        self.speed = speed or HostSpeed()
         self.isolate = isolate
         self.cap_startup = cap_startup
 
@@ -134,6 +138,7 @@ class Orchestrator:
         sampler: Sampler | None = None
         handle = None
         progress: Progress | None = None
+        speed_before = self.speed.probe()  # before the run's clock: start-up does not pay for it
         started = time.monotonic()
         timed_out = False
         stalled: str | None = None
@@ -226,6 +231,7 @@ class Orchestrator:
             host.mark()
             oom = self._tear_down(result, handle, sampler, workloads, group)
             result.wall_s = time.monotonic() - started
+            speed_after = self.speed.probe()
             if progress is not None:
                 progress.close()
                 if progress.ready is not None:  # events.csv's clock is the monotonic clock of this host
@@ -234,6 +240,9 @@ class Orchestrator:
             load, warning = host.result(_run_cpu_s(sampler))
             if load:
                 result.telemetry["host"] = load
+            if warning:
+                result.warnings.append(warning)
+            result.telemetry["host_speed"], warning = self.speed.judge(speed_before, speed_after)
             if warning:
                 result.warnings.append(warning)
             try:

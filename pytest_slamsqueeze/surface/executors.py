@@ -39,6 +39,7 @@ class Executors:
         self._podman: Orchestrator | None = None  # the podman runtime's, with a cgroup tree of its own
         self._podman_cg: Any = None
         self._image_reasons: dict[str, str | None] = {}
+        self._speed: Any = None  # one host-speed reference for the local and the podman runs
 
     @property
     def cgroups(self) -> Any:
@@ -64,12 +65,17 @@ class Executors:
         return self._orchestrator
 
     def _watching(self) -> dict[str, Any]:
-        """The orchestrator's watch settings: stall guard, quiet-host threshold, isolation, start-up cap."""
+        """The orchestrator's watch settings: stall guard, quiet-host and host-speed thresholds, isolation,
+        start-up cap."""
+        from pytest_slamsqueeze.run.hostspeed import HostSpeed
         from pytest_slamsqueeze.run.watch import HostLoad
 
         stall = float(self.settings["stall-timeout"])
+        if self._speed is None:
+            self._speed = HostSpeed(max_ratio=float(self.settings["slow-host"]))
         return {"stall_s": stall or None, "quiet": HostLoad(max_cores=float(self.settings["quiet-cores"])),
-                "isolate": bool(self.settings["isolate"]), "cap_startup": bool(self.settings["cap-startup"])}
+                "isolate": bool(self.settings["isolate"]), "cap_startup": bool(self.settings["cap-startup"]),
+                "speed": self._speed}
 
     def podman_orchestrator(self) -> Orchestrator:
         """Runs in containers: the same orchestrator, a runtime that starts ``podman run`` in the
