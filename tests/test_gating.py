@@ -23,14 +23,17 @@ def test_save_then_compare_fails_the_regressed_cell_only(pytester, e2e_data, tmp
     pytester.makepyfile(test_gate=textwrap.dedent(GATE))
     common = [f"--squeeze-dataset={e2e_data.arg}", "--squeeze-repeats=1", "--squeeze-frames=90",
               f"--squeeze-baselines={tmp_path / 'baselines'}", "-p", "no:cacheprovider", "-rA"]
-    saved = pytester.runpytest_subprocess(*common, "--squeeze-save=main", timeout=600)
+    # the baseline's camera is slow (10 Hz: ORB-SLAM3 needs about a third of each period at 1 core), so it
+    # keeps its frames on a busy host too: at 30 Hz under 33 % CPU steal its 1-core cell lost 90 % and failed,
+    # which left no room for the regression below to show
+    saved = pytester.runpytest_subprocess(*common, "--squeeze-save=main", "--squeeze-rate=10", timeout=600)
     saved.assert_outcomes(passed=2)
     assert "saved baseline 'main'" in saved.stdout.str()
     assert (tmp_path / "baselines" / "main.json").is_file()
 
-    # the same cells with the camera four times as fast: the capped cell must lose far more frames;
+    # the same cells with the camera eight times as fast: the capped cell must lose far more frames;
     # the tolerances are wide because ORB-SLAM3 alone varies (one run in ten has 3x the usual ATE)
-    worse = pytester.runpytest_subprocess(*common, "--squeeze-compare=main", f"--squeeze-rate={4 * e2e_data.rate_hz:g}",
+    worse = pytester.runpytest_subprocess(*common, "--squeeze-compare=main", "--squeeze-rate=80",
                                           "--squeeze-tolerance=loss=10,ate=0.1,spe=0.1", timeout=600)
     worse.assert_outcomes(passed=1, failed=1)
     out = worse.stdout.str()
