@@ -23,9 +23,9 @@ def test_save_then_compare_fails_the_regressed_cell_only(pytester, e2e_data, tmp
     pytester.makepyfile(test_gate=textwrap.dedent(GATE))
     common = [f"--squeeze-dataset={e2e_data.arg}", "--squeeze-repeats=1", "--squeeze-frames=90",
               f"--squeeze-baselines={tmp_path / 'baselines'}", "-p", "no:cacheprovider", "-rA"]
-    # the baseline's camera is slow (10 Hz: ORB-SLAM3 needs about a third of each period at 1 core), so it
-    # keeps its frames on a busy host too: at 30 Hz under 33 % CPU steal its 1-core cell lost 90 % and failed,
-    # which left no room for the regression below to show
+    # the baseline's camera is slow (10 Hz), so its 1-core cell keeps most frames on a busy host too (16-19 %
+    # lost under 8-20 % CPU steal; 97 % at 80 Hz): at 30 Hz under 33 % steal it lost 90 % and failed, which
+    # left no room for the regression below to show
     saved = pytester.runpytest_subprocess(*common, "--squeeze-save=main", "--squeeze-rate=10", timeout=600)
     saved.assert_outcomes(passed=2)
     assert "saved baseline 'main'" in saved.stdout.str()
