@@ -147,3 +147,22 @@ def test_a_baseline_from_another_dataset_or_host_is_refused_unless_forced() -> N
 def test_an_old_baseline_without_repeats_still_compares() -> None:
     old = {"failed": False, "frame_loss_pct": 10.0, "ate_m": 0.01, "spe_m": 0.02, "poses": 480}
     assert baseline.compare(cell([run(1, 30)]), old, {"loss": 5, "spread": 3}).regressions == ["loss"]
+
+
+def test_a_side_measured_on_a_busy_host_is_cautioned_not_silently_trusted() -> None:
+    """The clean-clone failure that led here: a baseline saved while 33 % of the CPU was stolen had already
+    lost 90 % of its frames, so the faster camera could not regress it and the gate passed in silence."""
+    busy = deadline_cell()
+    busy.runs[0].warnings.append("host not quiet: 33.6 % CPU steal (threshold 5 %)")
+    busy.runs[2].warnings.append("host not quiet: a fixed CPU probe took 1.80x the session's fastest")
+    base = stored(busy)
+    assert base["not_quiet_runs"] == 2
+    now = cell([run(1, 20), run(2, 21), run(3, 19)])
+    cmp = baseline.compare(now, base, {"loss": 5})
+    assert not cmp.regressed and cmp.cautions == ["the baseline"]
+    assert "  caution     the baseline: 2 of 3 runs carried the quiet-host warning" in "\n".join(cmp.lines)
+    now.runs[1].warnings.append("host not quiet: 0.40 cores used outside the run (threshold 0.25)")
+    assert baseline.compare(now, base, {"loss": 5}).cautions == ["the baseline", "now"]
+    quiet = baseline.compare(cell([run(1, 20)]), stored(deadline_cell()), {"loss": 5})
+    assert quiet.cautions == [] and not any("caution" in ln for ln in quiet.lines)
+    assert baseline.compare(now, {"failed": False, "frame_loss_pct": 19.0}, {"loss": 5}).cautions == ["now"]

@@ -24,6 +24,12 @@ tolerance given for it (absolute, relative and spread together: beyond the
 noise *and* material), or when it is beyond its ceiling; a cell also
 regresses when it succeeded then and fails now. Only metrics with a
 threshold are compared.
+
+Runs that carried the quiet-host warning (``results.NOT_QUIET``: others' CPU,
+steal, a slower host) measured the host's contention too. A baseline stores
+how many of its runs did, and a comparison where either side has such runs
+says so in a ``caution`` line (and in the summary's verdict): the verdict
+stands, but a pass may hide a regression and a failure may be the host.
 """
 
 from __future__ import annotations
@@ -36,7 +42,7 @@ from pathlib import Path
 from typing import Any
 
 from pytest_slamsqueeze.core.files import write_json_atomic
-from pytest_slamsqueeze.evaluation.results import Cell, spread_stats
+from pytest_slamsqueeze.evaluation.results import NOT_QUIET, Cell, spread_stats
 
 # (tolerance key, attribute, unit, higher is worse)
 METRICS = (("loss", "frame_loss_pct", "%", True), ("ate", "ate_m", "m", True), ("spe", "spe_m", "m", True),
@@ -88,6 +94,7 @@ def stored_cell(cell: dict[str, Any]) -> dict[str, Any]:
     data = {k: cell.get(k) for k in ("failed", "frame_loss_pct", "ate_m", "spe_m", "rpe_m", "poses", "coverage_pct",
                                      "entry")}
     data["fingerprint"] = (cell.get("labels") or {}).get("fingerprint") or {}
+    data["not_quiet_runs"] = sum(_not_quiet(r.get("warnings")) for r in runs)
     data["runs"] = [{k: r.get(k) for k in ("outcome", "frame_loss_pct", "ate_m", "spe_m", "rpe_m", "poses",
                                             "coverage_pct")} for r in runs]
     data["stats"] = {}
@@ -119,6 +126,7 @@ class Comparison:
     lines: list[str] = field(default_factory=list)
     regressions: list[str] = field(default_factory=list)
     mismatches: list[str] = field(default_factory=list)  # fingerprint fields that differ
+    cautions: list[str] = field(default_factory=list)  # sides measured on a host that was not quiet
     forced: bool = False
 
     @property
@@ -141,7 +149,11 @@ class Comparison:
 
     def to_dict(self) -> dict[str, Any]:
         return {"key": self.key, "lines": self.lines, "regressions": self.regressions,
-                "mismatches": self.mismatches, "forced": self.forced}
+                "mismatches": self.mismatches, "forced": self.forced, "cautions": self.cautions}
+
+
+def _not_quiet(warnings: list[str] | None) -> bool:
+    return any(str(w).startswith(NOT_QUIET) for w in warnings or [])
 
 
 def fingerprint_diff(old: dict[str, Any], new: dict[str, Any]) -> list[tuple[str, Any, Any]]:
@@ -164,6 +176,13 @@ def compare(cell: Cell, stored: dict[str, Any] | None, tolerance: dict[str, floa
         cmp.lines.append(f"  fingerprint {name}: baseline {old!r}, now {new!r}" + ("  (forced)" if force else ""))
     if cmp.refused:
         return cmp
+    sides = (("the baseline", stored.get("not_quiet_runs") or 0, len(stored.get("runs") or [])),
+             ("now", sum(_not_quiet(r.warnings) for r in cell.runs), len(cell.runs)))
+    for side, marked, runs in sides:
+        if marked:
+            cmp.cautions.append(side)
+            cmp.lines.append(f"  caution     {side}: {marked} of {runs} runs carried the quiet-host warning, so its "
+                             "figures include the host's contention")
     if cell.failed and not stored.get("failed"):
         cmp.regressions.append("outcome")
         cmp.lines.append(f"  outcome     succeeded -> failed ({cell.failure})  REGRESSED")

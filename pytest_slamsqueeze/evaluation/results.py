@@ -100,6 +100,9 @@ def _median(v: list[float]) -> float:
 
 
 SPREADS = ("none", "pm", "range")
+#: how a run's warning begins when the host was not fit to measure (run.watch, run.hostspeed): others' CPU,
+#: steal, or a slower host; the tables mark the cell, the findings and the baseline comparison say so
+NOT_QUIET = "host not quiet"
 
 
 def _with_spread(values: list[float | None], digits: int, spread: str) -> str:

@@ -19,10 +19,11 @@ import time
 from dataclasses import dataclass
 from typing import Any, Iterable, Mapping
 
+from pytest_slamsqueeze.evaluation.results import NOT_QUIET
+
 DEFAULT_STALL_S = 120.0
 DEFAULT_QUIET_CORES = 0.25  # CPU used by others, in cores, above which a run is marked "host not quiet"
 DEFAULT_QUIET_STEAL_PCT = 5.0
-NOT_QUIET = "host not quiet"
 
 
 class StallGuard:

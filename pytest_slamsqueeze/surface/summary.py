@@ -68,6 +68,8 @@ def summarise_comparisons(session: SqueezeSession, tr: Any) -> None:
             verdict = "REGRESSED " + ", ".join(cmp["regressions"]) if cmp["regressions"] else "ok"
             if cmp.get("mismatches") and not cmp.get("forced"):
                 verdict = "NOT COMPARED: measured on another " + ", ".join(cmp["mismatches"])
+            elif cmp.get("cautions"):
+                verdict += " (host not quiet: " + ", ".join(cmp["cautions"]) + ")"
             tr.write_line(f"  {c['key']}: {verdict}")
             for line in cmp["lines"]:
                 tr.write_line(f"    {line.strip()}")
