@@ -147,8 +147,9 @@ def test_the_image_probe_names_a_module_the_image_lacks(ready, tmp_path):
     assert reason and "slamsqueeze_no_such_package" in reason and "containers build orbslam3" in reason
 
 
-def test_orbslam3_tracks_in_its_container_and_the_container_is_gone(session, synthetic, tmp_path):
-    r = run(session, synthetic, tmp_path, name="orb")
+def test_orbslam3_tracks_in_its_container_and_the_container_is_gone(session, synthetic, tmp_path, squeeze_cache):
+    # the tests' shared cache: a fresh one rendered and trained the vocabulary every time (41 s of a 102 s test)
+    r = run(session, synthetic, tmp_path, name="orb", cache=squeeze_cache)
     assert r.outcome == "succeeded", r.failure
     assert r.labels["runtime"] == "podman" and r.delivered == FRAMES and r.poses >= FRAMES - 5
     assert r.ate_m is not None and r.ate_m < 0.05
