@@ -42,7 +42,7 @@ from pathlib import Path
 from typing import Any
 
 from pytest_slamsqueeze.core.files import write_json_atomic
-from pytest_slamsqueeze.evaluation.results import NOT_QUIET, Cell, spread_stats
+from pytest_slamsqueeze.evaluation.results import Cell, not_quiet, spread_stats
 
 # (tolerance key, attribute, unit, higher is worse)
 METRICS = (("loss", "frame_loss_pct", "%", True), ("ate", "ate_m", "m", True), ("spe", "spe_m", "m", True),
@@ -94,7 +94,7 @@ def stored_cell(cell: dict[str, Any]) -> dict[str, Any]:
     data = {k: cell.get(k) for k in ("failed", "frame_loss_pct", "ate_m", "spe_m", "rpe_m", "poses", "coverage_pct",
                                      "entry")}
     data["fingerprint"] = (cell.get("labels") or {}).get("fingerprint") or {}
-    data["not_quiet_runs"] = sum(_not_quiet(r.get("warnings")) for r in runs)
+    data["not_quiet_runs"] = sum(not_quiet(r.get("warnings")) for r in runs)
     data["runs"] = [{k: r.get(k) for k in ("outcome", "frame_loss_pct", "ate_m", "spe_m", "rpe_m", "poses",
                                             "coverage_pct")} for r in runs]
     data["stats"] = {}
@@ -152,10 +152,6 @@ class Comparison:
                 "mismatches": self.mismatches, "forced": self.forced, "cautions": self.cautions}
 
 
-def _not_quiet(warnings: list[str] | None) -> bool:
-    return any(str(w).startswith(NOT_QUIET) for w in warnings or [])
-
-
 def fingerprint_diff(old: dict[str, Any], new: dict[str, Any]) -> list[tuple[str, Any, Any]]:
     """(field, stored, now) for every fingerprint field both sides have and that differs."""
     return [(k, old[k], new[k]) for k in sorted(set(old) & set(new)) if old[k] != new[k]]
@@ -177,7 +173,7 @@ def compare(cell: Cell, stored: dict[str, Any] | None, tolerance: dict[str, floa
     if cmp.refused:
         return cmp
     sides = (("the baseline", stored.get("not_quiet_runs") or 0, len(stored.get("runs") or [])),
-             ("now", sum(_not_quiet(r.warnings) for r in cell.runs), len(cell.runs)))
+             ("now", sum(not_quiet(r.warnings) for r in cell.runs), len(cell.runs)))
     for side, marked, runs in sides:
         if marked:
             cmp.cautions.append(side)

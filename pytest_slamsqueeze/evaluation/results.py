@@ -105,6 +105,11 @@ SPREADS = ("none", "pm", "range")
 NOT_QUIET = "host not quiet"
 
 
+def not_quiet(warnings: list[str] | None) -> bool:
+    """Whether a run's warnings say the host was not fit to measure (``NOT_QUIET``)."""
+    return any(str(w).startswith(NOT_QUIET) for w in warnings or [])
+
+
 def _with_spread(values: list[float | None], digits: int, spread: str) -> str:
     st = spread_stats(values)
     if st["mean"] is None:

@@ -22,7 +22,7 @@ from pytest_slamsqueeze.evaluation.findings import (
     evaluate,
 )
 from pytest_slamsqueeze.reporting.tables import load_cells
-from pytest_slamsqueeze.run.watch import NOT_QUIET
+from pytest_slamsqueeze.evaluation.results import not_quiet
 
 MARK = {REPRODUCED: "reproduced", NOT_REPRODUCED: "NOT reproduced", UNDECIDABLE: "not decidable"}
 
@@ -86,7 +86,7 @@ def write(results_dir: Path, ctx: Context | None = None) -> list[Outcome]:
 def quiet_counts(cells: list[dict[str, Any]]) -> tuple[int, int]:
     """(runs with the quiet-host warning, runs) over the cells' runs."""
     warnings = [r.get("warnings") or [] for c in cells for r in c.get("run_results") or []]
-    return sum(any(str(w).startswith(NOT_QUIET) for w in ws) for ws in warnings), len(warnings)
+    return sum(not_quiet(ws) for ws in warnings), len(warnings)
 
 
 def stored_context(results_dir: Path) -> Context:

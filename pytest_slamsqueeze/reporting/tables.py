@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from pytest_slamsqueeze.evaluation import results
 from pytest_slamsqueeze.evaluation.results import format_entry
 
 CROSS = "\u00d7"
@@ -94,8 +95,8 @@ NOT_QUIET_MARK = "!"
 
 
 def not_quiet(cell: dict[str, Any]) -> bool:
-    """A run of the cell carried the quiet-host warning (``watch.NOT_QUIET``)."""
-    return any(str(w).startswith("host not quiet") for r in cell.get("run_results") or [] for w in r.get("warnings") or [])
+    """A run of the cell carried the quiet-host warning (``results.NOT_QUIET``)."""
+    return any(results.not_quiet(r.get("warnings")) for r in cell.get("run_results") or [])
 
 
 def entry(cell: dict[str, Any] | None, spread: str = "none") -> str:

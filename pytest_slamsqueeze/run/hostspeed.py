@@ -21,7 +21,7 @@ from __future__ import annotations
 import time
 from typing import Any
 
-from pytest_slamsqueeze.run.watch import NOT_QUIET
+from pytest_slamsqueeze.evaluation.results import NOT_QUIET
 
 DEFAULT_MAX_RATIO = 1.5
 ITERATIONS = 10_000  # about 1 ms on a quiet 3 GHz core, 3-4 ms on this project's busy one
