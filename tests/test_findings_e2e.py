@@ -29,8 +29,9 @@ def test_e1_and_e6_on_a_short_sequence_decide_their_findings(pytester, tmp_path)
         f = verdicts[fid]
         assert f["verdict"] != "not decidable here" or f["reason"], f
         assert f["measured"], f  # the numbers behind the verdict
-    assert verdicts["E1.3"]["verdict"] != "not decidable here"  # 0.5 cores binds on any host
-    assert verdicts["E6.1"]["verdict"] != "not decidable here"
+    for fid in ("E1.3", "E6.1"):  # 0.5 cores binds on any host, yet one run a side decides nothing
+        assert verdicts[fid]["verdict"] == "not decidable here" and "needs 3 repeats" in verdicts[fid]["reason"], \
+            verdicts[fid]
     assert any("saved poses from the clean phase" in m for m in verdicts["E6.1"]["measured"])
     for fid in ("E3.1", "E3.2", "E4.2"):
         assert verdicts[fid]["verdict"] == "not decidable here"

@@ -5,6 +5,9 @@ live objects, so xdist workers' cells count and ``slamsqueeze report DIR``
 gives the same report), writes ``findings.md`` and ``findings.json`` and
 returns the outcomes. The context (host cores, GPU, installed systems, skip
 reasons) is stored in ``findings.json``, so a re-render decides the same way.
+A check that raises is an error, not a verdict: ``write`` still writes the
+findings that could be checked, with the error in both files, then raises
+``FindingCheckError`` again so the caller fails loudly.
 """
 
 from __future__ import annotations
@@ -14,10 +17,12 @@ from pathlib import Path
 from typing import Any
 
 from pytest_slamsqueeze.evaluation.findings import (
+    METHOD,
     NOT_REPRODUCED,
     REPRODUCED,
     UNDECIDABLE,
     Context,
+    FindingCheckError,
     Outcome,
     evaluate,
 )
@@ -55,8 +60,16 @@ def render_markdown(outcomes: list[Outcome], ctx: Context | None = None) -> str:
     for o in outcomes:
         measured = "<br>".join(_md(m) for m in ([o.reason] if o.reason else []) + o.measured)
         lines.append(f"| {o.id} | {MARK[o.verdict]} | {_md(o.title)} | {measured} | {_md(o.paper)} |")
-    lines += ["", "## Criteria", ""]
+    lines += ["", "## Criteria", "", _md(METHOD), ""]
     lines += [f"- **{o.id}**: {_md(o.criterion)}" for o in outcomes]
+    return "\n".join(lines) + "\n"
+
+
+def render_errors(error: FindingCheckError) -> str:
+    """The findings whose check raised, for the top of findings.md: not verdicts, bugs to fix."""
+    lines = ["## Errors", "", "These checks raised; they are errors to fix (in the check or the cell files), "
+             "not verdicts:", ""]
+    lines += [f"- **{fid}**: `{type(exc).__name__}: {_md(str(exc))}`" for fid, exc in error.errors.items()]
     return "\n".join(lines) + "\n"
 
 
@@ -75,12 +88,24 @@ def write(results_dir: Path, ctx: Context | None = None) -> list[Outcome]:
         ctx = stored_context(results_dir)
     cells = load_cells(results_dir)
     ctx.not_quiet_runs, ctx.checked_runs = quiet_counts(cells)
-    outcomes = evaluate(cells, ctx)
-    (results_dir / "findings.md").write_text(render_markdown(outcomes, ctx))
+    try:
+        outcomes = evaluate(cells, ctx)
+    except FindingCheckError as exc:
+        _write(results_dir, exc.outcomes, ctx, exc)
+        raise
+    _write(results_dir, outcomes, ctx, None)
+    return outcomes
+
+
+def _write(results_dir: Path, outcomes: list[Outcome], ctx: Context, error: FindingCheckError | None) -> None:
+    md = render_markdown(outcomes, ctx)
     data: dict[str, Any] = {"context": ctx.to_dict(), "summary": counts(outcomes), "caveat": ctx.busy(),
                             "findings": [o.to_dict() for o in outcomes]}
+    if error is not None:
+        md = md.replace("\n\n", "\n\n" + render_errors(error) + "\n", 1)
+        data["errors"] = {fid: f"{type(exc).__name__}: {exc}" for fid, exc in error.errors.items()}
+    (results_dir / "findings.md").write_text(md)
     (results_dir / "findings.json").write_text(json.dumps(data, indent=2, sort_keys=True))
-    return outcomes
 
 
 def quiet_counts(cells: list[dict[str, Any]]) -> tuple[int, int]:

@@ -1,0 +1,258 @@
+"""One comparison of two sets of runs: ``regressed``, ``improved``, ``no change`` or ``inconclusive``.
+
+Every decision the plugin makes about a difference (the baseline gate, the
+interleaved A/B gate, ``slam_runner``'s comparisons, the findings) comes from
+here, so that a verdict is always a claim about a difference larger than what
+the same code gives from run to run, with its interval, and says when the
+runs cannot tell.
+
+The method, and why this one:
+
+* **Welch's t-interval for the difference of means.** Our runs cost 25 s
+  each, so a side has 3-5 repeats. With 3 a side, a rank test (Mann-Whitney)
+  has 20 orderings, so its smallest one-sided p is 0.05: it can never decide
+  once the session's family of comparisons is controlled; a bootstrap of
+  three values has ten distinct resamples and an interval that is far too
+  narrow. The t-interval uses the magnitudes, so three clearly separated runs
+  a side can decide, while three runs that overlap cannot. Welch's form does
+  not assume both sides spread alike (a regression often adds spread). An
+  outlier inflates the spread and so pushes towards ``inconclusive``, not
+  towards a false verdict. The paper's table entries are means over the
+  repeats, so the effect is the difference the tables show; the medians are
+  reported beside it.
+* **Decisions from one-sided bounds at the family's level.** ``regressed``
+  needs both: the worse-side bound beyond zero (significant at ``alpha``) and
+  the estimate beyond the practical tolerance (material). ``no change`` is
+  the two one-sided tests of equivalence: the whole interval inside
+  ``±tolerance``. Everything else is ``inconclusive``, with the repeats a
+  side that the observed spread says would decide.
+* **Success counts** (k of n runs succeeded) by Fisher's exact test,
+  one-sided: a drop from 3/3 to 1/3 is a drop the test weighs, not one that
+  passes because one run survived.
+* **The family.** A session compares many cells and metrics; at a per-test
+  ``0.05`` a 24-cell gate would fail about one session in four on noise.
+  Each test's verdict is decided as it ends, so it cannot wait for the other
+  p-values that Holm's step-down needs: it uses Bonferroni's ``alpha / m``
+  over the comparisons the session plans (Holm's first step, so the family's
+  error rate is at most ``alpha``). The summary also gives Holm's adjusted p
+  over the whole family.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+from typing import Any, Sequence
+
+REGRESSED, IMPROVED, NO_CHANGE, INCONCLUSIVE = "regressed", "improved", "no change", "inconclusive"
+VERDICTS = (REGRESSED, IMPROVED, NO_CHANGE, INCONCLUSIVE)
+MIN_REPEATS = 2  # a side's spread needs two runs; fewer is inconclusive whatever the figures
+MAX_REPEATS_SAID = 50  # "needs more than 50 repeats a side": the difference is too small for this noise
+
+
+@dataclass
+class Verdict:
+    """A comparison's outcome. Signs: ``effect`` is B - A in the metric's own units (B the new side);
+    ``lo``/``hi`` bound it at level ``1 - 2 alpha`` (each bound one-sided at ``alpha``)."""
+
+    metric: str
+    verdict: str
+    effect: float | None = None
+    lo: float | None = None
+    hi: float | None = None
+    p: float | None = None  # one-sided p that B is worse than A
+    alpha: float = 0.05
+    tolerance: float = 0.0
+    n_a: int = 0
+    n_b: int = 0
+    mean_a: float | None = None
+    mean_b: float | None = None
+    median_a: float | None = None
+    median_b: float | None = None
+    needs: int | None = None  # repeats a side that would decide, for an inconclusive verdict
+    reason: str = ""
+    unit: str = ""
+
+    @property
+    def regressed(self) -> bool:
+        return self.verdict == REGRESSED
+
+    @property
+    def level_pct(self) -> float:
+        return 100.0 * (1.0 - 2.0 * self.alpha)
+
+    def interval_text(self) -> str:
+        if self.effect is None:
+            return ""
+        u = self.unit
+        if self.lo is None or self.hi is None:
+            return f"{self.effect:+.4g}{u}"
+        return f"{self.effect:+.4g}{u} [{self.lo:+.4g}, {self.hi:+.4g}]{u} ({_level(self.level_pct)} interval)"
+
+    def line(self) -> str:
+        """One line for the gate's and the findings' output: figures of both sides, effect, interval, why."""
+        u = self.unit
+        def side(mean: float | None, median: float | None, n: int) -> str:
+            if mean is None:
+                return f"undefined (n={n})"
+            return f"{mean:.4g}{u} (median {median:.4g}, n={n})"
+
+        text = f"{side(self.mean_a, self.median_a, self.n_a)} -> {side(self.mean_b, self.median_b, self.n_b)}"
+        if self.effect is not None:
+            text += f"; {self.interval_text()}"
+        if self.tolerance:
+            text += f", tolerance {self.tolerance:g}{u}"
+        tail = self.verdict.upper() if self.verdict == REGRESSED else self.verdict
+        if self.needs is not None:
+            more = f"more than {MAX_REPEATS_SAID}" if self.needs > MAX_REPEATS_SAID else str(self.needs)
+            tail += f" (needs {more} repeats a side at this spread)"
+        if self.reason:
+            tail += f": {self.reason}"
+        return f"{text}  {tail}"
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def _level(pct: float) -> str:
+    return f"{pct:.3g} %" if pct < 99.95 else f"{pct:.4g} %"
+
+
+def _stats(values: Sequence[float | None]) -> tuple[list[float], float | None, float | None, float]:
+    v = sorted(float(x) for x in values if x is not None and math.isfinite(float(x)))
+    if not v:
+        return v, None, None, 0.0
+    n = len(v)
+    mean = sum(v) / n
+    median = v[n // 2] if n % 2 else (v[n // 2 - 1] + v[n // 2]) / 2
+    var = sum((x - mean) ** 2 for x in v) / (n - 1) if n > 1 else 0.0
+    return v, mean, median, var
+
+
+def _t(q: float, df: float) -> float:
+    """Student's t quantile (scipy.special's ufunc: microseconds, where scipy.stats.t.ppf takes a millisecond)."""
+    from scipy.special import stdtrit
+
+    return float(stdtrit(df, q))
+
+
+def _needs(var_a: float, var_b: float, distance: float, alpha: float, start: int) -> int:
+    """Repeats a side (both sides alike) at which the interval's half-width falls below ``distance``."""
+    s2 = max((var_a + var_b) / 2.0, 0.0)
+    if distance <= 0:
+        return MAX_REPEATS_SAID + 1
+    for n in range(max(start, MIN_REPEATS), MAX_REPEATS_SAID + 1):
+        if _t(1.0 - alpha, 2 * n - 2) * math.sqrt(s2 * 2.0 / n) < distance:
+            return n
+    return MAX_REPEATS_SAID + 1
+
+
+def compare_runs(metric: str, a: Sequence[float | None], b: Sequence[float | None], tolerance: float = 0.0,
+                 higher_is_worse: bool = True, alpha: float = 0.05, unit: str = "") -> Verdict:
+    """A's and B's per-run values of one metric (None: undefined in that run) compared; see the module."""
+    va, mean_a, med_a, var_a = _stats(a)
+    vb, mean_b, med_b, var_b = _stats(b)
+    out = Verdict(metric, INCONCLUSIVE, alpha=alpha, tolerance=abs(tolerance), n_a=len(va), n_b=len(vb),
+                  mean_a=mean_a, mean_b=mean_b, median_a=med_a, median_b=med_b, unit=unit)
+    tol = abs(tolerance)
+    if not va and not vb:
+        out.verdict, out.reason = NO_CHANGE, "undefined on both sides"
+        return out
+    if va and not vb:
+        out.verdict, out.reason = REGRESSED, "defined before, undefined in every run now"
+        return out
+    if vb and not va:
+        out.verdict, out.reason = IMPROVED, "undefined before, defined now"
+        return out
+    assert mean_a is not None and mean_b is not None
+    out.effect = mean_b - mean_a
+    sign = 1.0 if higher_is_worse else -1.0
+    worse = sign * out.effect  # > 0: B is worse
+    if len(va) < MIN_REPEATS or len(vb) < MIN_REPEATS:
+        out.needs = 3
+        out.reason = "one run a side gives no spread to judge the difference by"
+        return out
+    se2 = var_a / len(va) + var_b / len(vb)
+    if se2 <= 0.0:  # no spread on either side: the difference is what it is
+        half = 0.0
+        out.p = 0.0 if worse > 0 else (1.0 if worse < 0 else 0.5)
+    else:
+        df = se2 ** 2 / sum((v / n) ** 2 / (n - 1) for v, n in ((var_a, len(va)), (var_b, len(vb))) if v > 0)
+        half = _t(1.0 - alpha, df) * math.sqrt(se2)
+        from scipy.special import stdtr
+
+        out.p = float(stdtr(df, -worse / math.sqrt(se2)))  # P(T > t) = P(T < -t)
+    out.lo, out.hi = out.effect - half, out.effect + half
+    lo_w, hi_w = worse - half, worse + half
+    if lo_w > 0 and worse > tol:
+        out.verdict = REGRESSED
+    elif hi_w < 0 and worse < -tol:
+        out.verdict = IMPROVED
+    elif -tol <= lo_w and hi_w <= tol:
+        out.verdict = NO_CHANGE
+    else:
+        distance = abs(worse) if abs(worse) > tol else tol - abs(worse)
+        out.needs = _needs(var_a, var_b, distance, alpha, max(len(va), len(vb)) + 1)
+    return out
+
+
+def compare_counts(metric: str, k_a: int, n_a: int, k_b: int, n_b: int, alpha: float = 0.05) -> Verdict:
+    """k of n runs succeeded on each side, by Fisher's exact test (one-sided each way)."""
+    out = Verdict(metric, INCONCLUSIVE, alpha=alpha, n_a=n_a, n_b=n_b, unit="",
+                  mean_a=k_a / n_a if n_a else None, mean_b=k_b / n_b if n_b else None)
+    out.median_a, out.median_b = out.mean_a, out.mean_b
+    if not n_a or not n_b:
+        out.reason = "no runs on one side"
+        return out
+    out.effect = k_b / n_b - k_a / n_a
+    p_worse, p_better = _fisher(k_a, n_a, k_b, n_b)
+    out.p = p_worse
+    level = alpha * (1 + 1e-9)  # a discrete test rejects at p <= alpha (3/3 -> 0/3 has p = 1/20 exactly)
+    if k_a * n_b == k_b * n_a:
+        out.verdict = NO_CHANGE
+    elif p_worse <= level:
+        out.verdict = REGRESSED
+    elif p_better <= level:
+        out.verdict = IMPROVED
+    else:
+        out.needs = _count_needs(k_a / n_a, k_b / n_b, alpha, max(n_a, n_b) + 1)
+    return out
+
+
+def _fisher(k_a: int, n_a: int, k_b: int, n_b: int) -> tuple[float, float]:
+    """One-sided p that B's success rate is below A's, and that it is above."""
+    from scipy import stats
+
+    table = [[k_a, n_a - k_a], [k_b, n_b - k_b]]
+    return (float(stats.fisher_exact(table, alternative="greater").pvalue),
+            float(stats.fisher_exact(table, alternative="less").pvalue))
+
+
+def _count_needs(rate_a: float, rate_b: float, alpha: float, start: int) -> int:
+    """Repeats a side at which the observed rates, as counts, would pass the exact test."""
+    for n in range(start, MAX_REPEATS_SAID + 1):
+        k_a, k_b = round(rate_a * n), round(rate_b * n)
+        if k_a != k_b and min(_fisher(k_a, n, k_b, n)) <= alpha * (1 + 1e-9):
+            return n
+    return MAX_REPEATS_SAID + 1
+
+
+def bonferroni(alpha: float, family: int) -> float:
+    """The per-comparison level of a family of ``family`` comparisons at family-wise level ``alpha``."""
+    return alpha / max(1, family)
+
+
+def holm(pvalues: Sequence[float | None]) -> list[float | None]:
+    """Holm's step-down adjusted p-values (None stays None): the summary's view of the whole family."""
+    indexed = sorted((p, i) for i, p in enumerate(pvalues) if p is not None)
+    m = len(indexed)
+    out: list[float | None] = [None] * len(pvalues)
+    running = 0.0
+    for rank, (p, i) in enumerate(indexed):
+        running = max(running, min(1.0, (m - rank) * p))
+        out[i] = running
+    return out
+
+
+def to_verdict(data: dict[str, Any]) -> Verdict:
+    return Verdict(**{k: v for k, v in data.items() if k in Verdict.__dataclass_fields__})
