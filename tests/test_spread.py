@@ -1,20 +1,13 @@
-"""Spread over repeats: tables, JUnit, hand-off jitter, coverage, and the baseline gate with its fingerprints."""
+"""Spread over repeats: tables, JUnit, hand-off jitter, coverage (the gate itself: tests/test_verdict.py)."""
 
 from __future__ import annotations
 
-import json
-from pathlib import Path
-
 import pytest
 
-from pytest_slamsqueeze.evaluation import baseline
 from pytest_slamsqueeze.evaluation.assertions import SlamAssertionError, assert_run
 from pytest_slamsqueeze.evaluation.results import Cell, FrameEvents, RunResult, handoff_jitter_ms, spread_stats
 from pytest_slamsqueeze.reporting import tables
 from pytest_slamsqueeze.surface import junit
-
-FP = {"dataset": "d1", "groundtruth": "g1", "system": "orbslam3", "system_version": "pyorbslam3==0.1.1",
-      "settings": "s1", "caps": '{"cpu": 1}', "host_cores": 2, "cpu_model": "Xeon"}
 
 
 def run(k: int, loss: float, ate: float | None = 0.012, ok: bool = True, poses: int = 480,
@@ -26,9 +19,9 @@ def run(k: int, loss: float, ate: float | None = 0.012, ok: bool = True, poses: 
                      handoff_p50_ms=1.0 + k, handoff_p99_ms=10.0 * k, labels={"repeat": k})
 
 
-def cell(runs: list[RunResult], fp: dict | None = None, key: str = "orbslam3-stereo-synthetic-deadline") -> Cell:
+def cell(runs: list[RunResult], key: str = "orbslam3-stereo-synthetic-deadline") -> Cell:
     return Cell(key, "orbslam3", "synthetic:x", "deadline", runs,
-                labels={"experiment": "E1", "column_index": 1, "sensor": "stereo", "fingerprint": dict(fp or FP)})
+                labels={"experiment": "E1", "column_index": 1, "sensor": "stereo"})
 
 
 def as_dict(c: Cell) -> dict:
@@ -95,74 +88,3 @@ def test_a_run_that_tracked_only_the_start_does_not_pass_on_a_good_ate() -> None
         assert_run(short, max_ate_m=0.05)
     assert_run(short, max_ate_m=0.05, min_coverage_pct=10)  # said explicitly
     assert_run(cell([run(1, 0, 0.004)]), max_ate_m=0.05, max_rpe_m=0.01)
-
-
-# --------------------------------------------------------------------------- the gate
-
-
-def stored(c: Cell) -> dict:
-    return baseline.stored_cell(as_dict(c))
-
-
-def test_baseline_stores_every_repeat_with_median_and_mad(tmp_path: Path) -> None:
-    path = baseline.save([as_dict(deadline_cell())], tmp_path, "main")
-    data = json.loads(path.read_text())
-    (entry,) = data["cells"].values()
-    assert [r["frame_loss_pct"] for r in entry["runs"]] == [7, 28, 19]
-    assert entry["stats"]["frame_loss_pct"] == {"n": 3, "median": 19, "mad": 9, "min": 7, "max": 28}
-    assert entry["fingerprint"] == FP
-
-
-def test_spread_keeps_noise_from_failing_the_gate() -> None:
-    base = stored(deadline_cell())
-    now = cell([run(1, 27), run(2, 29), run(3, 26)])  # median 27: 8 points worse, within the repeats' noise
-    assert baseline.compare(now, base, {"loss": 5}).regressions == ["loss"]
-    cmp = baseline.compare(now, base, {"loss": 5, "spread": 2})  # 2 x 1.4826 x MAD 9 = 26.7 points allowed
-    assert not cmp.regressed and "2 x spread 13.34%" in "\n".join(cmp.lines)
-    far = cell([run(1, 60), run(2, 70), run(3, 65)])
-    assert baseline.compare(far, base, {"loss": 5, "spread": 2}).regressions == ["loss"]
-
-
-def test_relative_and_absolute_thresholds_and_a_ceiling() -> None:
-    base = stored(cell([run(1, 0, 0.010), run(2, 0, 0.010)]))
-    now = cell([run(1, 0, 0.013), run(2, 0, 0.013)])  # 3 mm, 30 % worse
-    assert baseline.compare(now, base, {"ate": 0.002}).regressions == ["ate"]
-    assert not baseline.compare(now, base, {"ate": 0.005}).regressed
-    assert not baseline.compare(now, base, {"ate": 0.002, "ate%": 50}).regressed  # both must be exceeded
-    assert baseline.compare(now, base, {"ate": 0.002, "ate%": 20}).regressions == ["ate"]
-    assert baseline.compare(now, base, {"ate<": 0.012}).regressions == ["ate"]  # whatever the baseline
-    assert baseline.compare(cell([run(1, 0, cov=40.0)]), base, {"coverage>": 90}).regressions == ["coverage"]
-
-
-def test_a_baseline_from_another_dataset_or_host_is_refused_unless_forced() -> None:
-    base = stored(deadline_cell())
-    other = cell(deadline_cell().runs, fp={**FP, "groundtruth": "g2", "host_cores": 16})
-    cmp = baseline.compare(other, base, {"loss": 5})
-    assert cmp.refused and cmp.mismatches == ["groundtruth", "host_cores"] and not cmp.regressed
-    assert "--squeeze-force-compare" in cmp.refusal() and "host_cores: baseline 2, now 16" in cmp.refusal()
-    forced = baseline.compare(other, base, {"loss": 5}, force=True)
-    assert not forced.refused and any("(forced)" in ln for ln in forced.lines)
-
-
-def test_an_old_baseline_without_repeats_still_compares() -> None:
-    old = {"failed": False, "frame_loss_pct": 10.0, "ate_m": 0.01, "spe_m": 0.02, "poses": 480}
-    assert baseline.compare(cell([run(1, 30)]), old, {"loss": 5, "spread": 3}).regressions == ["loss"]
-
-
-def test_a_side_measured_on_a_busy_host_is_cautioned_not_silently_trusted() -> None:
-    """The clean-clone failure that led here: a baseline saved while 33 % of the CPU was stolen had already
-    lost 90 % of its frames, so the faster camera could not regress it and the gate passed in silence."""
-    busy = deadline_cell()
-    busy.runs[0].warnings.append("host not quiet: 33.6 % CPU steal (threshold 5 %)")
-    busy.runs[2].warnings.append("host not quiet: a fixed CPU probe took 1.80x the session's fastest")
-    base = stored(busy)
-    assert base["not_quiet_runs"] == 2
-    now = cell([run(1, 20), run(2, 21), run(3, 19)])
-    cmp = baseline.compare(now, base, {"loss": 5})
-    assert not cmp.regressed and cmp.cautions == ["the baseline"]
-    assert "  caution     the baseline: 2 of 3 runs carried the quiet-host warning" in "\n".join(cmp.lines)
-    now.runs[1].warnings.append("host not quiet: 0.40 cores used outside the run (threshold 0.25)")
-    assert baseline.compare(now, base, {"loss": 5}).cautions == ["the baseline", "now"]
-    quiet = baseline.compare(cell([run(1, 20)]), stored(deadline_cell()), {"loss": 5})
-    assert quiet.cautions == [] and not any("caution" in ln for ln in quiet.lines)
-    assert baseline.compare(now, {"failed": False, "frame_loss_pct": 19.0}, {"loss": 5}).cautions == ["now"]

@@ -1,35 +1,28 @@
-"""Merge gating: store a session's cells as a named baseline, compare later sessions with it.
+"""The stored baseline: a session's cells kept per host and per cell, compared later with ``gate``.
 
-A baseline is one JSON file of cells keyed by cell id (system, sensor,
-dataset, constraint), so the same test run later, with a changed system or a
-changed camera rate, is compared cell for cell. Each stored cell keeps every
-repeat's values, their median and MAD (median absolute deviation), and the
-cell's fingerprint: what it was measured on (dataset and ground-truth hashes,
-system version and settings, caps, host cores and CPU model). Comparing with
-a cell whose fingerprint differs is an error unless forced: the numbers would
-not be about the same thing.
+Storage: ``<baselines>/<NAME>/<host>/<cell uid>.json``, one file per cell and
+host, each with its current runs and a history of earlier saves (for a
+trend). One file per cell means a session saves only the cells it ran: an
+interrupted, ``-x`` or ``-k`` session updates those cells and leaves every
+other one as it was, where a single file would have been overwritten with
+the subset. Runs whose constraint was not in force are not saved (they
+measured nothing), and a cell with none left is not saved at all.
 
-Thresholds (``--squeeze-tolerance``), per metric (loss, ate, spe, rpe, poses,
-coverage):
+Keyed by host as well as cell: two boards measuring the same cell are two
+baselines, never one overwriting the other.
 
-* ``ate=0.01`` absolute: the median may get worse by at most 0.01 m;
-* ``ate%=20`` relative: ... by at most 20 % of the baseline's median;
-* ``spread=3``: ... by at most 3 robust standard deviations of the baseline's
-  repeats (1.4826 x MAD), so a change within the noise never fails;
-* ``ate<0.05`` an absolute ceiling (``coverage>90``, ``poses>100``: a floor
-  for the metrics where more is better), failed whatever the baseline was.
+The fingerprint has three parts (``surface/fingerprint.py``):
 
-A metric regresses when it is worse than the baseline by more than every
-tolerance given for it (absolute, relative and spread together: beyond the
-noise *and* material), or when it is beyond its ceiling; a cell also
-regresses when it succeeded then and fails now. Only metrics with a
-threshold are compared.
-
-Runs that carried the quiet-host warning (``results.NOT_QUIET``: others' CPU,
-steal, a slower host) measured the host's contention too. A baseline stores
-how many of its runs did, and a comparison where either side has such runs
-says so in a ``caution`` line (and in the summary's verdict): the verdict
-stands, but a pass may hide a regression and a failure may be the host.
+* **identity**: what was measured *on* (the selected frames and ground
+  truth, system name, sensor, caps, deadline, workload, scenario). A
+  difference means the two sides measured different things, so there is no
+  difference to judge: refused, with the field.
+* **subject**: what the system is (its version, settings, built binary,
+  each by content). This is what a merge changes, so a difference is
+  listed as what the comparison is about, never a refusal.
+* **environment**: the host (CPU model, cores, kernel). Shown as a caution
+  when it differs: the figures may move with the host, but the runs' own
+  spread, which the comparison judges by, says how much.
 """
 
 from __future__ import annotations
@@ -37,141 +30,143 @@ from __future__ import annotations
 import json
 import re
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from pytest_slamsqueeze.core.files import write_json_atomic
-from pytest_slamsqueeze.evaluation.results import Cell, not_quiet, spread_stats
+from pytest_slamsqueeze.evaluation import gate
+from pytest_slamsqueeze.evaluation.gate import Comparison, parse_tolerance  # noqa: F401  (the options' parser)
+from pytest_slamsqueeze.evaluation.results import not_quiet
 
-# (tolerance key, attribute, unit, higher is worse)
-METRICS = (("loss", "frame_loss_pct", "%", True), ("ate", "ate_m", "m", True), ("spe", "spe_m", "m", True),
-           ("rpe", "rpe_m", "m", True), ("poses", "poses", "", False), ("coverage", "coverage_pct", "%", False))
-KEYS = tuple(m[0] for m in METRICS)
-MAD_TO_SD = 1.4826  # MAD x this estimates the standard deviation of normal noise
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,99}$")
-FORMAT = 2
+FORMAT = 3
+HISTORY = 50  # earlier saves kept per cell
 
 
-def baseline_path(folder: Path, name: str) -> Path:
+def _checked(name: str, what: str = "baseline name") -> str:
     if not _NAME.match(name):
-        raise ValueError(f"baseline name {name!r}: use letters, digits, '_', '-', '.'")
-    return Path(folder) / f"{name}.json"
+        raise ValueError(f"{what} {name!r}: use letters, digits, '_', '-', '.'")
+    return name
 
 
-def parse_tolerance(text: str) -> dict[str, float]:
-    """``loss=5,ate=0.01,ate%=20,spread=3,ate<0.05,coverage>90`` into ``{"loss": 5, "ate%": 20, ...}``."""
-    out: dict[str, float] = {}
-    higher_worse = {k: hw for k, _, _, hw in METRICS}
-    for part in filter(None, (p.strip() for p in text.split(","))):
-        m = re.fullmatch(r"(spread|[a-z]+%?)\s*(=|<|>)\s*([^=<>]+)", part)
-        if m is None:
-            raise ValueError(f"{part!r}: expected METRIC=N, METRIC%=P, METRIC<MAX, METRIC>MIN or spread=K "
-                             f"(metrics: {', '.join(KEYS)})")
-        key, op, value = m.groups()
-        metric = key.rstrip("%")
-        if key != "spread" and metric not in higher_worse:
-            raise ValueError(f"{part!r}: unknown metric {metric!r} (metrics: {', '.join(KEYS)})")
-        if key == "spread" and op != "=" or key.endswith("%") and op != "=":
-            raise ValueError(f"{part!r}: use {key}=N")
-        if op in "<>" and (op == "<") != higher_worse[metric]:
-            raise ValueError(f"{part!r}: {metric} is {'worse higher' if higher_worse[metric] else 'better higher'}; "
-                             f"its bound is {metric}{'<' if higher_worse[metric] else '>'}N")
-        try:
-            v = float(value)
-        except ValueError:
-            raise ValueError(f"{part!r}: {value!r} is not a number") from None
-        if not (v == v and abs(v) != float("inf")) or (op == "=" and v < 0):
-            raise ValueError(f"{part!r}: tolerance must be a finite number >= 0")
-        out[key if op == "=" else f"{metric}{op}"] = v
-    return out
+def _host_dir(host: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_.-]+", "_", host).strip("._") or "host"
+
+
+def baseline_dir(folder: Path, name: str) -> Path:
+    return Path(folder) / _checked(name)
+
+
+def cell_path(folder: Path, name: str, host: str, uid: str) -> Path:
+    return baseline_dir(folder, name) / _host_dir(host) / f"{uid}.json"
 
 
 def stored_cell(cell: dict[str, Any]) -> dict[str, Any]:
-    """What a baseline keeps of a cell: outcome, means, every repeat, median and MAD, fingerprint."""
-    runs = cell.get("run_results") or []
-    ok = [r for r in runs if r.get("outcome") == "succeeded"]
-    data = {k: cell.get(k) for k in ("failed", "frame_loss_pct", "ate_m", "spe_m", "rpe_m", "poses", "coverage_pct",
-                                     "entry")}
-    data["fingerprint"] = (cell.get("labels") or {}).get("fingerprint") or {}
-    data["not_quiet_runs"] = sum(not_quiet(r.get("warnings")) for r in runs)
-    data["runs"] = [{k: r.get(k) for k in ("outcome", "frame_loss_pct", "ate_m", "spe_m", "rpe_m", "poses",
-                                            "coverage_pct")} for r in runs]
-    data["stats"] = {}
-    for _, attr, _, _ in METRICS:
-        chosen = runs if attr == "frame_loss_pct" else ok
-        st = spread_stats([r.get(attr) for r in chosen])
-        data["stats"][attr] = {k: st[k] for k in ("n", "median", "mad", "min", "max")}
-    return data
+    """What a baseline keeps of a cell: each valid run's record, how many ran on a busy host, the fingerprint."""
+    runs = [r for r in cell.get("run_results") or [] if r.get("valid", True) is not False]
+    labels = cell.get("labels") or {}
+    return {
+        "key": cell.get("key"), "uid": cell.get("uid", cell.get("key")), "nodeid": labels.get("nodeid"),
+        "host": labels.get("host"), "entry": cell.get("entry"), "failed": cell.get("failed"),
+        "fingerprint": labels.get("fingerprint") or {},
+        "not_quiet_runs": sum(not_quiet(r.get("warnings")) for r in runs),
+        "runs": [gate.run_record(r) for r in runs],
+    }
 
 
-def save(cells: list[dict[str, Any]], folder: Path, name: str) -> Path:
-    path = baseline_path(folder, name)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    data = {"name": name, "format": FORMAT, "saved": time.strftime("%Y-%m-%dT%H:%M:%S"),
-            "cells": {c.get("uid", c["key"]): stored_cell(c) for c in cells}}
-    return write_json_atomic(path, data)
+def save(cells: list[dict[str, Any]], folder: Path, name: str) -> tuple[list[Path], list[str]]:
+    """Each cell that has valid runs into its own file (with its history); returns the paths and, for each
+    cell not saved, why."""
+    saved, skipped = [], []
+    stamp = time.strftime("%Y-%m-%dT%H:%M:%S")
+    for cell in cells:
+        entry = stored_cell(cell)
+        if not entry["runs"]:
+            skipped.append(f"{entry['uid']}: no valid run (the constraint was not in force), not saved")
+            continue
+        host = entry["host"] or "localhost"
+        path = cell_path(folder, name, host, entry["uid"])
+        history: list[dict[str, Any]] = []
+        if path.is_file():
+            try:
+                old = json.loads(path.read_text())
+                history = (old.get("history") or []) + [old["cell"] | {"saved": old.get("saved")}]
+            except (OSError, ValueError, KeyError):
+                history = []
+        path.parent.mkdir(parents=True, exist_ok=True)
+        write_json_atomic(path, {"format": FORMAT, "name": name, "host": host, "uid": entry["uid"], "saved": stamp,
+                                 "cell": entry, "history": history[-HISTORY:]})
+        saved.append(path)
+    return saved, skipped
 
 
-def load(folder: Path, name: str) -> dict[str, dict[str, Any]]:
-    path = baseline_path(folder, name)
-    if not path.is_file():
-        raise FileNotFoundError(f"no baseline {name!r} at {path} (store one with --squeeze-save {name})")
-    return json.loads(path.read_text())["cells"]
+def load(folder: Path, name: str, host: str) -> dict[str, dict[str, Any]]:
+    """The baseline's cells measured on ``host``, by uid (an old single-file baseline: its cells, any host)."""
+    root = baseline_dir(folder, name)
+    legacy = Path(folder) / f"{name}.json"
+    if not root.is_dir():
+        if legacy.is_file():
+            cells = json.loads(legacy.read_text())["cells"]
+            return {uid: _from_legacy(uid, c) for uid, c in cells.items()}
+        raise FileNotFoundError(f"no baseline {name!r} at {root} (store one with --squeeze-save {name})")
+    out = {}
+    for path in sorted((root / _host_dir(host)).glob("*.json")):
+        try:
+            data = json.loads(path.read_text())
+            out[data["uid"]] = data["cell"] | {"saved": data.get("saved"), "history": len(data.get("history") or [])}
+        except (OSError, ValueError, KeyError) as exc:
+            raise ValueError(f"baseline {name!r}: {path} cannot be read ({exc})") from None
+    return out
 
 
-@dataclass
-class Comparison:
-    key: str
-    lines: list[str] = field(default_factory=list)
-    regressions: list[str] = field(default_factory=list)
-    mismatches: list[str] = field(default_factory=list)  # fingerprint fields that differ
-    cautions: list[str] = field(default_factory=list)  # sides measured on a host that was not quiet
-    forced: bool = False
-
-    @property
-    def regressed(self) -> bool:
-        return bool(self.regressions)
-
-    @property
-    def refused(self) -> bool:
-        """The baseline was measured on something else, and the comparison was not forced."""
-        return bool(self.mismatches) and not self.forced
-
-    def message(self) -> str:
-        head = f"{self.key}: regressed against the baseline ({', '.join(self.regressions)})"
-        return "\n".join([head] + self.lines)
-
-    def refusal(self) -> str:
-        return "\n".join([f"{self.key}: the baseline cell was measured on something else "
-                          f"({', '.join(self.mismatches)}); compare anyway with --squeeze-force-compare"]
-                         + [ln for ln in self.lines if "fingerprint" in ln])
-
-    def to_dict(self) -> dict[str, Any]:
-        return {"key": self.key, "lines": self.lines, "regressions": self.regressions,
-                "mismatches": self.mismatches, "forced": self.forced, "cautions": self.cautions}
+def hosts(folder: Path, name: str) -> list[str]:
+    root = baseline_dir(folder, name)
+    return sorted(p.name for p in root.iterdir() if p.is_dir()) if root.is_dir() else []
 
 
-def fingerprint_diff(old: dict[str, Any], new: dict[str, Any]) -> list[tuple[str, Any, Any]]:
-    """(field, stored, now) for every fingerprint field both sides have and that differs."""
-    return [(k, old[k], new[k]) for k in sorted(set(old) & set(new)) if old[k] != new[k]]
+def _from_legacy(uid: str, c: dict[str, Any]) -> dict[str, Any]:
+    return {"key": c.get("key", uid), "uid": uid, "runs": c.get("runs") or [], "fingerprint": {},
+            "not_quiet_runs": c.get("not_quiet_runs") or 0, "legacy": True}
 
 
-def _median_now(cell: Cell, attr: str) -> float | None:
-    return spread_stats(cell.values(attr))["median"]
+def trend(folder: Path, name: str, host: str, uid: str, field: str = "frame_loss_pct") -> list[tuple[str, float]]:
+    """(saved, mean of ``field`` over the valid runs) for each save of a cell, oldest first."""
+    path = cell_path(folder, name, host, uid)
+    data = json.loads(path.read_text())
+    out = []
+    for entry in (data.get("history") or []) + [data["cell"] | {"saved": data.get("saved")}]:
+        v = [r.get(field) for r in entry.get("runs") or [] if r.get(field) is not None]
+        if v:
+            out.append((str(entry.get("saved")), sum(v) / len(v)))
+    return out
 
 
-def compare(cell: Cell, stored: dict[str, Any] | None, tolerance: dict[str, float],
-            force: bool = False) -> Comparison:
-    cmp = Comparison(cell.key, forced=force)
+def fingerprint_diff(old: dict[str, Any], new: dict[str, Any], part: str) -> list[tuple[str, Any, Any]]:
+    """(field, stored, now) for every field of one part that both sides have and that differs."""
+    a, b = old.get(part) or {}, new.get(part) or {}
+    return [(k, a[k], b[k]) for k in sorted(set(a) & set(b)) if a[k] != b[k]]
+
+
+def compare(cell: Any, stored: dict[str, Any] | None, tolerance: dict[str, float], alpha: float = 0.05) -> Comparison:
+    """``cell`` (a results.Cell) against its stored baseline cell; ``alpha`` is the per-comparison level."""
+    cmp = Comparison(cell.key)
     if stored is None:
         cmp.lines.append("  not in the baseline: nothing to compare")
         return cmp
-    for name, old, new in fingerprint_diff(stored.get("fingerprint") or {}, cell.labels.get("fingerprint") or {}):
+    fp_now = cell.labels.get("fingerprint") or {}
+    fp_then = stored.get("fingerprint") or {}
+    for name, old, new in fingerprint_diff(fp_then, fp_now, "identity"):
         cmp.mismatches.append(name)
-        cmp.lines.append(f"  fingerprint {name}: baseline {old!r}, now {new!r}" + ("  (forced)" if force else ""))
+        cmp.lines.append(f"  identity {name}: baseline {old!r}, now {new!r}")
     if cmp.refused:
         return cmp
+    for name, old, new in fingerprint_diff(fp_then, fp_now, "subject"):
+        cmp.changes.append(name)
+        cmp.lines.append(f"  changed     {name}: {old!r} -> {new!r}")
+    for name, old, new in fingerprint_diff(fp_then, fp_now, "environment"):
+        cmp.cautions.append(f"{name} differs")
+        cmp.lines.append(f"  caution     {name}: baseline {old!r}, now {new!r} (another host's figures)")
+    runs_now = [r.to_dict() for r in cell.runs]
     sides = (("the baseline", stored.get("not_quiet_runs") or 0, len(stored.get("runs") or [])),
              ("now", sum(not_quiet(r.warnings) for r in cell.runs), len(cell.runs)))
     for side, marked, runs in sides:
@@ -179,43 +174,20 @@ def compare(cell: Cell, stored: dict[str, Any] | None, tolerance: dict[str, floa
             cmp.cautions.append(side)
             cmp.lines.append(f"  caution     {side}: {marked} of {runs} runs carried the quiet-host warning, so its "
                              "figures include the host's contention")
-    if cell.failed and not stored.get("failed"):
-        cmp.regressions.append("outcome")
-        cmp.lines.append(f"  outcome     succeeded -> failed ({cell.failure})  REGRESSED")
-    k_spread = tolerance.get("spread")
-    for key, attr, unit, higher_worse in METRICS:
-        abs_tol, rel_tol = tolerance.get(key), tolerance.get(f"{key}%")
-        bound = tolerance.get(f"{key}<" if higher_worse else f"{key}>")
-        if abs_tol is None and rel_tol is None and bound is None:
+    return gate.compare_sides(cmp, stored.get("runs") or [], runs_now, tolerance, alpha)
+
+
+def missing_cells(stored: dict[str, dict[str, Any]], compared: set[str], selected: set[str] | None
+                  ) -> tuple[list[str], list[str]]:
+    """Baseline cells this session did not compare: (those whose test was selected and so should have run,
+    those whose test was not selected: deselected with -k/-m/--squeeze-systems or not collected)."""
+    missing, deselected = [], []
+    for uid, c in sorted(stored.items()):
+        if uid in compared or uid.split("--")[0].endswith("-search"):  # a search's probes differ by session
             continue
-        st = (stored.get("stats") or {}).get(attr) or {}
-        old = st.get("median", stored.get(attr)) if st.get("n") else stored.get(attr)
-        new = _median_now(cell, attr)
-        if new is None:
-            continue
-        rules, bad = [], []
-        if old is not None and (abs_tol is not None or rel_tol is not None):
-            delta = new - old if higher_worse else old - new
-            limits = []
-            if abs_tol is not None:
-                limits.append((abs_tol, f"{abs_tol:g}{unit}"))
-            if rel_tol is not None:
-                limits.append((rel_tol / 100.0 * abs(old), f"{rel_tol:g}% = {rel_tol / 100.0 * abs(old):.4g}{unit}"))
-            if k_spread is not None and st.get("n", 0) > 1:
-                sd = MAD_TO_SD * (st.get("mad") or 0.0)
-                limits.append((k_spread * sd, f"{k_spread:g} x spread {sd:.4g}{unit}"))
-            regressed = all(delta > lim for lim, _ in limits)
-            rules.append(f"worse by {delta:+.4g}{unit}, allowed {' and '.join(t for _, t in limits)}")
-            if regressed:
-                bad.append("tolerance")
-        if bound is not None:
-            beyond = new > bound if higher_worse else new < bound
-            rules.append(f"{'ceiling' if higher_worse else 'floor'} {bound:g}{unit}")
-            if beyond:
-                bad.append("bound")
-        if bad:
-            cmp.regressions.append(key)
-        shown_old = f"{old:.4g}{unit}" if old is not None else "n/a"
-        cmp.lines.append(f"  {key:<10} {shown_old} -> {new:.4g}{unit} (median; {'; '.join(rules)})  "
-                         f"{'REGRESSED' if bad else 'ok'}")
-    return cmp
+        nodeid = c.get("nodeid")
+        if selected is not None and nodeid in selected:
+            missing.append(f"{uid} ({nodeid})")
+        else:
+            deselected.append(f"{uid} ({nodeid or 'test unknown'})")
+    return missing, deselected

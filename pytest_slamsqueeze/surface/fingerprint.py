@@ -1,16 +1,22 @@
 """What a cell was measured on, as a fingerprint a baseline stores and a comparison checks.
 
-Fields: the selected frames (stamps, file names and sizes: cheap to take, and
-any re-encoded or re-cut recording changes them), the ground truth (its
-poses' bytes), the system (its reference, the versions of its packages, and
-its settings: what ``prepare`` returned, files hashed by content), the caps,
-and the host (cores this process may use, CPU model). The run's own options
-(rate, capacity, frames) are not in it: the cell id already carries the
-constraint, and a changed camera rate is what a comparison is for.
+Three parts (``evaluation/baseline.py`` says what each does to a comparison):
+
+* ``identity``: the selected frames (stamps, file names and sizes: cheap to
+  take, and any re-encoded or re-cut recording changes them), the ground
+  truth (its poses' bytes), the system's name, the sensor, the caps, the
+  camera's deadline (rate, buffer, policy, warm-up) and the scenario's
+  phases with their workloads;
+* ``subject``: the system's version (its packages) and its settings (what
+  ``prepare`` returned, with every file and folder named in it replaced by
+  its content hash: a cache's or a build's path differs by host, its content
+  is what was run);
+* ``environment``: cores this process may use, CPU model, kernel.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import hashlib
 import importlib.metadata
@@ -63,11 +69,22 @@ def groundtruth_hash(sequence: Sequence) -> str | None:
     return _sha(gt.stamps.tobytes() + gt.xyz.tobytes() + gt.quat_wxyz.tobytes())
 
 
+def folder_hash(path: Path) -> str:
+    """Content hash of a folder: each file's path inside it and content hash, in order (symlinks followed)."""
+    h = hashlib.sha1()
+    for f in sorted(p for p in path.rglob("*") if p.is_file()):
+        h.update(f"{f.relative_to(path)}:{file_hash(f)}|".encode())
+    return h.hexdigest()[:16]
+
+
 def settings_hash(options: dict[str, Any]) -> str:
-    """``prepare``'s options with every file named in them replaced by its content hash (paths differ by host)."""
+    """``prepare``'s options with every file or folder named in them replaced by its content hash (paths differ
+    by host and by checkout; what is in them is what ran)."""
     def norm(v: Any) -> Any:
         if isinstance(v, str) and len(v) < 4096 and ("/" in v) and Path(v).is_file():
             return f"file:{file_hash(Path(v))}"
+        if isinstance(v, str) and len(v) < 4096 and ("/" in v) and Path(v).is_dir():
+            return f"dir:{folder_hash(Path(v))}"
         if isinstance(v, dict):
             return {k: norm(x) for k, x in v.items()}
         if isinstance(v, (list, tuple)):
@@ -108,15 +125,28 @@ def cpu_model() -> str:
     return platform.processor() or platform.machine()
 
 
+def _plain(obj: Any) -> Any:
+    return dataclasses.asdict(obj) if dataclasses.is_dataclass(obj) and not isinstance(obj, type) else str(obj)
+
+
 def fingerprint(system: str, cls: type, options: dict[str, Any], sequence: Sequence, frames: list[FrameRef],
-                caps: dict[str, Any], cores: int | None = None) -> dict[str, Any]:
-    return {
+                caps: dict[str, Any], cores: int | None = None, sensor: str | None = None,
+                deadline: Any = None, phases: list[Any] | None = None) -> dict[str, dict[str, Any]]:
+    identity = {
         "dataset": selection_hash(frames),
         "groundtruth": groundtruth_hash(sequence),
         "system": system,
-        "system_version": system_version(cls),
-        "settings": settings_hash(options),
         "caps": json.dumps(caps, sort_keys=True, default=str),
-        "host_cores": cores if cores is not None else available_cores(),
-        "cpu_model": cpu_model(),
+    }
+    if sensor is not None:
+        identity["sensor"] = sensor
+    if deadline is not None:
+        identity["deadline"] = json.dumps(_plain(deadline), sort_keys=True, default=str)
+    if phases is not None:
+        identity["scenario"] = _sha(json.dumps([_plain(p) for p in phases], sort_keys=True, default=str).encode())
+    return {
+        "identity": identity,
+        "subject": {"system_version": system_version(cls), "settings": settings_hash(options)},
+        "environment": {"host_cores": cores if cores is not None else available_cores(), "cpu_model": cpu_model(),
+                        "kernel": platform.release()},
     }

@@ -143,6 +143,37 @@ def properties(cell: Cell) -> dict[str, str]:
     return {k: _prop(v) for k, v in props.items()}
 
 
+def comparison_properties(cmp: Any, prefix: str | None = None) -> dict[str, str]:
+    """A comparison's verdicts with both sides' figures: ``slam.compare.verdict``, and per metric
+    ``slam.compare.loss`` (the verdict), ``.effect``, ``.lo``, ``.hi``, ``.a_mean``, ``.b_mean``, ``.n``;
+    a ``slam_runner`` cell's under ``slam.compare.<cell>.``."""
+    base = f"slam.compare.{prefix}." if prefix else "slam.compare."
+    props: dict[str, Any] = {f"{base}verdict": cmp.summary, f"{base}mode": cmp.mode}
+    for v in cmp.verdicts:
+        m = f"{base}{v.metric}"
+        props[m] = v.verdict
+        for key, value in (("effect", v.effect), ("lo", v.lo), ("hi", v.hi), ("p", v.p), ("a_mean", v.mean_a),
+                           ("b_mean", v.mean_b), ("n", f"{v.n_a}/{v.n_b}"), ("needs", v.needs)):
+            if value is not None:
+                props[f"{m}.{key}"] = value
+    return {k: _prop(v) for k, v in props.items()}
+
+
+def add_session_failure(config: pytest.Config, nodeid: str, text: str) -> None:
+    """A failed testcase for what fails the session as a whole, after its tests: baseline cells whose tests
+    were selected yet compared nothing, a finding's check that raised."""
+    xml = _xml(config)
+    if xml is None:
+        return
+    from _pytest.reports import TestReport
+
+    base = dict(nodeid=nodeid, location=(nodeid.split("::")[0], 0, nodeid), keywords={}, sections=[],
+                duration=0.0, user_properties=[])
+    for when, outcome, longrepr in (("setup", "passed", None), ("call", "failed", text),
+                                    ("teardown", "passed", None)):
+        xml.pytest_runtest_logreport(TestReport(outcome=outcome, when=when, longrepr=longrepr, **base))
+
+
 FINDINGS_FILE = "slamsqueeze/findings"
 
 

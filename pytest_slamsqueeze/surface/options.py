@@ -124,10 +124,23 @@ def _spread(s: str) -> str:
 
 
 def _tolerances(s: str) -> dict[str, float]:
-    """``loss=5,ate=0.01,ate%=20,spread=3,ate<0.05``: see evaluation/baseline.py."""
-    from pytest_slamsqueeze.evaluation.baseline import parse_tolerance
+    """``loss=5,ate=0.01,ate%=20,ate<0.05``: see evaluation/gate.py."""
+    from pytest_slamsqueeze.evaluation.gate import parse_tolerance
 
     return parse_tolerance(s)
+
+
+def _alpha(s: str) -> float:
+    v = float(s)
+    if not 0.0 < v < 0.5:
+        raise ValueError("must lie between 0 and 0.5 (0.05: one session in twenty may see a false regression)")
+    return v
+
+
+def _compare_fail(s: str) -> str:
+    if s not in ("regressed", "inconclusive"):
+        raise ValueError("must be regressed or inconclusive")
+    return s
 
 
 # What the paper used (its Setup section): 500 frames at the dataset's nominal rate (EuRoC 20 Hz, TUM 30 Hz,
@@ -172,11 +185,17 @@ OPTIONS = [
     Option("compare", "compare each cell with the stored baseline NAME and fail regressions", default=None),
     Option("baselines", "folder of stored baselines (default: .slamsqueeze/baselines under the rootdir)",
            default=None),
-    Option("tolerance", "allowed regression for --squeeze-compare per metric (loss, ate, spe, rpe, poses, "
-           "coverage): absolute ate=0.01, relative ate%=20, beyond the baseline's spread spread=3 (x 1.4826 MAD), "
-           "ceiling ate<0.05 / floor coverage>90", default="loss=5,ate=0.01,spe=0.02", type=_tolerances),
-    Option("force-compare", "compare with a baseline measured on another dataset, setting or host", default=False,
-           type=_bool, flag=True),
+    Option("tolerance", "the practical size of a change for --squeeze-compare, per metric (loss, ate, spe, rpe, "
+           "poses, coverage, memory, cpu, cpu_peak, handoff, startup): absolute ate=0.01, relative ate%=20, "
+           "ceiling ate<0.05 / floor coverage>90; a regression must be beyond it and beyond the repeats' noise",
+           default="loss=5,ate=0.01,spe=0.02", type=_tolerances),
+    Option("variant", "interleaved A/B: NAME[:python=PATH,system=module:Class,option.K=JSON,env.K=V], given "
+           "twice (the reference A, then the candidate B); each cell runs both alternately and B is gated "
+           "against A", default=[], multiple=True),
+    Option("alpha", "family-wise error rate of a session's comparisons: the chance that the same code compared "
+           "with itself reports any regression", default=0.05, type=_alpha),
+    Option("compare-fail", "which verdicts fail a test: regressed, or inconclusive too (the repeats could not "
+           "tell; the line says how many would)", default="regressed", type=_compare_fail),
     Option("spread", "spread over repeats in the tables: pm (mean±sd), range (min–max) or none", default="none",
            type=_spread),
     Option("plots", "per-run timeline and trajectory plots at the session's end: all, failed (only runs that "

@@ -75,6 +75,11 @@ class _XdistHooks:
         node.workerinput["slamsqueeze_results"] = str(_session(self.config).results_dir)
         node.workerinput["slamsqueeze_host"] = remote.host_label()
 
+    def pytest_xdist_node_collection_finished(self, node: Any, ids: list[str]) -> None:
+        """The controller collects nothing itself: the workers' selected node ids, for the baseline's check."""
+        s = _session(self.config)
+        s.selected = (s.selected or set()) | set(ids)
+
     def pytest_testnodedown(self, node: Any, error: Any) -> None:
         """A worker on another host sends its cells back (xdist's channel): into the one results folder."""
         output = getattr(node, "workeroutput", None) or {}
@@ -89,12 +94,22 @@ def pytest_sessionstart(session: pytest.Session) -> None:
     s.start_controller(session.config)
 
 
+def pytest_collection_finish(session: pytest.Session) -> None:
+    """The selected tests (after -k/-m): which baseline cells must run, and the gate's family size."""
+    s = _session(session.config)
+    s.selected = {item.nodeid for item in session.items}
+    s.planned_cells = sum("squeeze_point" in getattr(item, "fixturenames", ()) for item in session.items)
+
+
 @pytest.hookimpl(tryfirst=True)
 def pytest_sessionfinish(session: pytest.Session) -> None:
     s = _session(session.config)
     if s.is_controller:
         s.junit_suite_properties(session.config)  # before junitxml writes the file
-        s.finish_findings(session.config)
+        failed = s.finish_gate(session.config)  # baseline cells that compared nothing
+        s.finish_findings(session.config)  # a finding's check that raised
+        if (failed or s.finding_errors) and session.exitstatus == pytest.ExitCode.OK:
+            session.exitstatus = pytest.ExitCode.TESTS_FAILED
     else:
         s.send_cells()
 
@@ -114,21 +129,26 @@ def pytest_generate_tests(metafunc: pytest.Metafunc) -> None:
 
 @pytest.hookimpl(wrapper=True)
 def pytest_pyfunc_call(pyfuncitem: pytest.Function) -> Any:
-    """After a passing test body: the slam_assert thresholds, then the baseline comparison."""
+    """After a passing test body: the slam_assert thresholds, then every comparison the test made (its own
+    cell's and each ``slam_runner`` cell's): a regression fails the test, and so does an inconclusive
+    verdict under ``--squeeze-compare-fail=inconclusive``."""
     __tracebackhide__ = True
     result = yield  # a failing body raises here and is reported as it is
     cell = getattr(pyfuncitem, "_slamsqueeze_cell", None)
-    if cell is None:
-        return result
     marker = pyfuncitem.get_closest_marker("slam_assert")
-    if marker is not None:
+    if cell is not None and marker is not None:
         unknown = set(marker.kwargs) - set(THRESHOLDS) - {"must_succeed"}
         if unknown:
             raise pytest.UsageError(f"{pyfuncitem.nodeid}: slam_assert: unknown keyword(s) {sorted(unknown)}")
         assert_run(cell, **marker.kwargs)
-    cmp = getattr(pyfuncitem, "_slamsqueeze_comparison", None)
-    if cmp is not None and cmp.regressed:
-        raise AssertionError(cmp.message())
+    strict = _session(pyfuncitem.config).settings["compare-fail"] == "inconclusive"
+    failing = [c for c in getattr(pyfuncitem, "_slamsqueeze_comparisons", [])
+               if c.regressed or (strict and c.inconclusive)]
+    if failing:
+        raise AssertionError("\n".join(c.message() if c.regressed else
+                                       f"{c.key}: inconclusive against {c.sides[0]} ({', '.join(c.inconclusive)}) "
+                                       "under --squeeze-compare-fail=inconclusive\n" + "\n".join(c.lines)
+                                       for c in failing))
     return result
 
 

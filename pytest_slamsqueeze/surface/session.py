@@ -86,13 +86,20 @@ class SqueezeSession:
         self.progress = LiveProgress(config)
         self.progress.install()
         self._check_systems()
+        _ = self.variants  # a malformed --squeeze-variant is an error before anything runs
         self.baseline_dir = Path(self.settings["baselines"] or config.rootpath / ".slamsqueeze" / "baselines")
         self._baseline: dict[str, Any] | None = None
+        self.selected: set[str] | None = None  # node ids collected and selected (a baseline cell's test among them
+        self.planned_cells = 0  # must have run); tests that run cells: the gate's family
+        self.compared_cells = 0
+        self.gate_failures: list[str] = []
+        self.finding_errors: str | None = None
+        self._ab: dict[str, Any] = {}  # a cell's A/B comparison, from run_cell to run_point
         if self.settings["compare"]:
             from pytest_slamsqueeze.evaluation import baseline
 
             try:
-                self._baseline = baseline.load(self.baseline_dir, self.settings["compare"])
+                self._baseline = baseline.load(self.baseline_dir, self.settings["compare"], remote.host_label())
             except (FileNotFoundError, ValueError) as exc:
                 raise opts.OptionError(f"--squeeze-compare: {exc}") from None
 
@@ -212,14 +219,14 @@ class SqueezeSession:
         return point.override(name.replace("-", "_"), self.settings[name])
 
     def run_cell(self, point: MatrixPoint, nodeid: str, labels: dict[str, Any] | None = None) -> Cell:
+        """The point's runs, ``repeats`` times; with two ``--squeeze-variant``s, both variants' runs
+        alternately (A B A B ...), and the candidate's cell is returned with the reference's beside it."""
         handle = self.dataset(*point.dataset)
         sensor = self.sensor_for(point, handle)
-        adapter = load_adapter(point.system)()
         try:
             frames = handle.sequence.select(self.setting(point, "first-frame"), self.setting(point, "frames"))
         except DatasetError as exc:  # --squeeze-first-frame past the end: say so before anything runs
             pytest.fail(f"{point.id}: --squeeze-first-frame / first_frame: {exc}", pytrace=False)
-        options = adapter.prepare(handle.sequence, frames, sensor, self.cache_dir)
         repeats = int(self.setting(point, "repeats"))
         deadline = DeadlineSpec(
             enabled=point.scenario.deadline,
@@ -227,61 +234,125 @@ class SqueezeSession:
             capacity=int(self.setting(point, "capacity")), policy=self.setting(point, "policy"),
             warmup=int(self.setting(point, "warmup")),
         )
-        cls = type(adapter)
+        pair = self.variants
+        sides = [self._side(point, handle, sensor, frames, v) for v in (pair or (None,))]
+        cls = sides[-1]["cls"]
         gpu_env, gpu_mode = self.host().gpu_env_for(point, cls)
         ctx = RunContext(sequence=handle.sequence, frames=frames, align=alignment_for(sensor),
                          max_diff=float(self.setting(point, "t-max-diff")), gpu_env_for=gpu_env)
         runtime = self.runtime(point)
         orch = self.executors.podman_orchestrator() if runtime == "podman" else self.executors.orchestrator()
-        # the same setting again (a search, another experiment, another xdist worker): keep both, atomically
-        cell_dir = claim_dir(self.results_dir / "runs", point.id)
-        runs: list[RunResult] = []
+        for side in sides:  # the same setting again (a search, another experiment, another worker): keep both
+            side["dir"] = claim_dir(self.results_dir / "runs", point.id + (f"@{side['name']}" if pair else ""))
         for k in range(repeats):
-            run_id = f"{os.getpid()}-{int(time.time() * 1000) % 10**9}-{k + 1}"
-            spec = RunSpec(
-                run_id=run_id,
-                system=SystemSpec(name=point.system_name, sensor=sensor, options=options,
-                                  adapter=point.system if ":" in point.system else "",
-                                  runner=list(cls.runner(self.cache_dir))),
-                dataset=DatasetSpec(kind=handle.kind, path=handle.path, first=frames[0].index, count=len(frames),
-                                    preload=bool(self.setting(point, "preload"))),
-                deadline=deadline, out_dir=str(cell_dir / f"r{k + 1}"),
-                phases=point.scenario.resolve(len(frames)),
-                timeout_s=float(self.setting(point, "timeout")),
-                telemetry_interval_s=float(self.setting(point, "telemetry-interval")),
-                labels={"cell": point.id, "repeat": k + 1, "column": point.scenario.name,
-                        "experiment": point.experiment, "nodeid": nodeid},
-            )
-            expected = (len(frames) / deadline.rate_hz if deadline.rate_hz else None)
-            if runs and not deadline.enabled:
-                expected = runs[-1].wall_s
-            self.progress.begin_run(point.id, k + 1, repeats, len(frames), expected, nodeid)
-            with self.executors.run_lock():
-                orch.on_progress = self.progress.update
-                try:
-                    runs.append(orch.execute(spec, ctx))
-                finally:
-                    orch.on_progress = None
-            self.progress.finish_run(runs[-1])
+            for side in sides:
+                run_id = f"{os.getpid()}-{int(time.time() * 1000) % 10**9}-{k + 1}"
+                spec = RunSpec(
+                    run_id=run_id,
+                    system=SystemSpec(name=point.system_name, sensor=sensor, options=side["options"],
+                                      adapter=side["adapter"], runner=side["runner"]),
+                    dataset=DatasetSpec(kind=handle.kind, path=handle.path, first=frames[0].index,
+                                        count=len(frames), preload=bool(self.setting(point, "preload"))),
+                    deadline=deadline, out_dir=str(side["dir"] / f"r{k + 1}"),
+                    phases=point.scenario.resolve(len(frames)),
+                    timeout_s=float(self.setting(point, "timeout")),
+                    telemetry_interval_s=float(self.setting(point, "telemetry-interval")),
+                    env=dict(side["env"]),
+                    labels={"cell": point.id, "repeat": k + 1, "column": point.scenario.name,
+                            "experiment": point.experiment, "nodeid": nodeid,
+                            **({"variant": side["name"]} if pair else {})},
+                )
+                runs = side["runs"]
+                expected = (len(frames) / deadline.rate_hz if deadline.rate_hz else None)
+                if runs and not deadline.enabled:
+                    expected = runs[-1].wall_s
+                shown = point.id + (f" [{side['name']}]" if pair else "")
+                self.progress.begin_run(shown, k + 1, repeats, len(frames), expected, nodeid)
+                with self.executors.run_lock():
+                    orch.on_progress = self.progress.update
+                    try:
+                        runs.append(orch.execute(spec, ctx))
+                    finally:
+                        orch.on_progress = None
+                self.progress.finish_run(runs[-1])
+        cells = [self._make_cell(point, handle, sensor, frames, deadline, repeats, runtime, gpu_mode, nodeid, side,
+                                 labels) for side in sides]
+        if pair:
+            from pytest_slamsqueeze.evaluation import gate
+
+            a, b = cells
+            cmp = gate.Comparison(b.key, mode="ab", sides=(f"variant {pair[0].name}", f"variant {pair[1].name}"))
+            cmp.lines.append(f"  interleaved {pair[0].describe()} against {pair[1].describe()}, {repeats} repeats "
+                             "each, run alternately")
+            gate.compare_sides(cmp, [r.to_dict() for r in a.runs], [r.to_dict() for r in b.runs],
+                               self.settings["tolerance"], self.comparison_alpha())
+            b.labels["ab"] = cmp.to_dict()
+            b.labels["reference"] = a.uid
+            self._ab[b.uid] = cmp
+        for cell in cells:
+            self.cells.append(cell)
+            self._write_cell(cell)
+        return cells[-1]
+
+    @property
+    def variants(self) -> Any:
+        if not hasattr(self, "_variants"):
+            from pytest_slamsqueeze.surface import variants
+
+            try:
+                self._variants = variants.parse_pair(list(self.settings["variant"] or []))
+            except ValueError as exc:
+                raise opts.OptionError(f"--squeeze-variant: {exc}") from None
+        return self._variants
+
+    def _side(self, point: MatrixPoint, handle: DatasetHandle, sensor: str, frames: list[Any],
+              variant: Any) -> dict[str, Any]:
+        """One variant's adapter, options, runner and environment for this point (no variant: the point's)."""
+        system = variant.system if variant is not None and variant.system else point.system
+        cls = load_adapter(system)
+        options = cls().prepare(handle.sequence, frames, sensor, self.cache_dir)
+        runner = list(cls.runner(self.cache_dir))
+        env: dict[str, str] = {}
+        if variant is not None:
+            options = variant.apply_options(options)
+            try:
+                runner = variant.runner(runner)
+            except ValueError as exc:
+                pytest.fail(f"{point.id}: --squeeze-variant: {exc}", pytrace=False)
+            env = dict(variant.env)
+        return {"name": variant.name if variant is not None else None, "variant": variant, "cls": cls,
+                "system": system, "options": options, "runner": runner, "env": env,
+                "adapter": system if ":" in system else "", "runs": []}
+
+    def _make_cell(self, point: MatrixPoint, handle: DatasetHandle, sensor: str, frames: list[Any],
+                   deadline: DeadlineSpec, repeats: int, runtime: str, gpu_mode: Any, nodeid: str,
+                   side: dict[str, Any], labels: dict[str, Any] | None) -> Cell:
+        cls, runs = side["cls"], side["runs"]
         known = getattr(cls, "sensor_notes", {}).get(sensor)
         for run in runs:
             if known and not run.succeeded:
                 run.warnings.append(f"{point.system} {sensor}: {known}")
-        cell = Cell(key=point.id, system=point.system_name,
+        name = side["name"]
+        cell = Cell(key=point.id + (f"@{name}" if name else ""),
+                    system=point.system_name + (f" [{name}]" if name else ""),
                     dataset=handle.name, column=point.scenario.name, runs=runs,
                     labels={"experiment": point.experiment, "column_index": point.column, "sensor": sensor,
                             "caps": point.scenario.caps, "nodeid": nodeid, "deadline": point.scenario.deadline,
                             "cap_binding": runs[0].cap_binding if runs else {}, "rate_hz": deadline.rate_hz,
                             "capacity": deadline.capacity, "policy": deadline.policy, "repeats": repeats,
                             "runtime": runtime})
+        if name:
+            cell.labels["variant"] = side["variant"].to_dict()
         if gpu_mode:
             cell.labels["gpu_caps"] = gpu_mode
         cell.labels["host"] = remote.host_label()
-        cell.labels["fingerprint"] = fingerprint(point.system, cls, options, handle.sequence, frames,
-                                                 point.scenario.caps, len(self.executors.worker_cpus() or []) or None)
+        cell.labels["fingerprint"] = fingerprint(point.system, cls, side["options"], handle.sequence, frames,
+                                                 point.scenario.caps, len(self.executors.worker_cpus() or []) or None,
+                                                 sensor=sensor, deadline=deadline,
+                                                 phases=point.scenario.resolve(len(frames)))
+        if side["variant"] is not None:
+            cell.labels["fingerprint"]["subject"]["variant"] = side["variant"].describe()
         cell.labels.update(labels or {})
-        self.cells.append(cell)
-        self._write_cell(cell)
         return cell
 
     def _write_cell(self, cell: Cell) -> None:
@@ -329,17 +400,19 @@ class SqueezeSession:
             self._write_skip(point, reason)
             pytest.skip(reason)
         cell = self.run_cell(point, node.nodeid, labels)
+        ab = self._ab.pop(cell.uid, None)
+        if ab is not None:
+            self._gate(node, ab, cell, record)
         if self._baseline is not None:
             from pytest_slamsqueeze.evaluation import baseline
 
             cmp = baseline.compare(cell, self._baseline.get(cell.uid), self.settings["tolerance"],
-                                   force=bool(self.settings["force-compare"]))
+                                   self.comparison_alpha())
             cell.labels["comparison"] = cmp.to_dict()
             self._write_cell(cell)
             if cmp.refused:
                 pytest.fail(cmp.refusal(), pytrace=False)
-            if record:
-                node._slamsqueeze_comparison = cmp
+            self._gate(node, cmp, cell, record)
         if record:
             self.record(node, cell)
             node._slamsqueeze_cell = cell
@@ -348,6 +421,55 @@ class SqueezeSession:
             pytest.fail(f"{cell.key}: the constraint was not in force, so the run measures nothing: "
                         f"{invalid[0].invalid_reason}", pytrace=False)
         return cell
+
+    def _gate(self, node: Any, cmp: Any, cell: Cell, record: bool) -> None:
+        """Every comparison a test made counts, its own cell's or a ``slam_runner`` cell's: ``record``
+        decides what is written (a recorded cell's verdicts as ``slam.compare.*``), not whether it fails."""
+        comparisons = getattr(node, "_slamsqueeze_comparisons", None)
+        if comparisons is None:
+            comparisons = node._slamsqueeze_comparisons = []
+        comparisons.append(cmp)
+        prefix = ("ab." if cmp.mode == "ab" else "") + ("" if record else f"{cell.key}.")
+        for name, value in junit.comparison_properties(cmp, prefix.rstrip(".") or None).items():
+            node.user_properties.append((name, value))
+
+    def comparison_alpha(self) -> float:
+        """The per-comparison level: the family-wise ``--squeeze-alpha`` over every comparison this session
+        plans (Bonferroni; see evaluation/verdict.py), counting cells beyond the plan as they come."""
+        from pytest_slamsqueeze.evaluation import gate, verdict
+
+        self.compared_cells += 1
+        family = max(self.planned_cells, self.compared_cells) * gate.comparisons_per_cell(self.settings["tolerance"])
+        return verdict.bonferroni(float(self.settings["alpha"]), family)
+
+    def check_baseline_coverage(self) -> list[str]:
+        """Baseline cells of this host whose test was selected yet compared nothing (skipped, say, because a
+        branch broke the adapter's import): each fails the session. Cells whose test was not selected
+        (-k, -m, --squeeze-systems, or test files not named) are listed, not failed."""
+        if self._baseline is None or not self.is_controller:
+            return []
+        from pytest_slamsqueeze.evaluation import baseline
+        from pytest_slamsqueeze.reporting import report
+
+        compared = {c.get("uid") for c in report.load_cells(self.results_dir)
+                    if (c.get("labels") or {}).get("comparison")} if (self.results_dir / "cells").is_dir() else set()
+        missing, deselected = baseline.missing_cells(self._baseline, compared, self.selected)
+        self.gate_failures = missing
+        if deselected:
+            self.messages.append(f"baseline {self.settings['compare']!r}: {len(deselected)} cell(s) not compared "
+                                 f"because their tests were not selected: " + ", ".join(deselected[:8])
+                                 + (" ..." if len(deselected) > 8 else ""))
+        return missing
+
+    def finish_gate(self, config: pytest.Config) -> bool:
+        """At the session's end: whether baseline cells compared nothing (a failed JUnit testcase says which)."""
+        missing = self.check_baseline_coverage()
+        if missing:
+            name = self.settings["compare"]
+            junit.add_session_failure(config, f"slamsqueeze/baseline::{name}::every_cell_compared",
+                                      f"{len(missing)} cell(s) of baseline {name!r} were selected to run and compared "
+                                      "nothing (skipped, errored or no longer produced):\n" + "\n".join(missing))
+        return bool(missing)
 
     def record(self, node: Any, cell: Cell) -> None:
         """Every metric as a JUnit property (``slam.*``), so CI dashboards can chart them."""
@@ -377,8 +499,16 @@ class SqueezeSession:
             return
         from pytest_slamsqueeze.reporting import findings
 
+        from pytest_slamsqueeze.evaluation.findings import FindingCheckError
+
         self.findings_ctx = summary.findings_context(self)
-        self.findings = findings.write(self.results_dir, self.findings_ctx)
+        try:
+            self.findings = findings.write(self.results_dir, self.findings_ctx)
+        except FindingCheckError as exc:  # a bug in a check is an error, never "not decidable": say it, fail
+            self.findings = exc.outcomes
+            self.finding_errors = str(exc)
+            self.messages.append(f"findings: {exc}")
+            junit.add_session_failure(config, "slamsqueeze/findings::error", str(exc))
         junit.add_findings(config, self.findings)
 
     def report_header(self) -> list[str]:

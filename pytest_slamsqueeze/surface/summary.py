@@ -23,6 +23,7 @@ def terminal_summary(session: SqueezeSession, tr: Any) -> None:
     for message in session.messages:
         tr.write_line(f"slamsqueeze: {message}" if not message.startswith("slamsqueeze") else message)
     if not (session.results_dir / "cells").is_dir():
+        summarise_gate_failures(session, tr)
         summarise_findings(session, tr)
         return
     from pytest_slamsqueeze.reporting import report
@@ -57,28 +58,53 @@ def summarise_findings(session: SqueezeSession, tr: Any) -> None:
 
 
 def summarise_comparisons(session: SqueezeSession, tr: Any) -> None:
+    from pytest_slamsqueeze.evaluation import verdict as vd
     from pytest_slamsqueeze.reporting import report
 
-    cells = [c for c in report.load_cells(session.results_dir) if c.get("labels", {}).get("comparison")]
-    if session.settings["compare"] and cells:
-        tr.write_line(f"comparison with baseline {session.settings['compare']!r} "
-                      f"(tolerance {session.settings['tolerance']}):")
-        for c in sorted(cells, key=lambda c: c["key"]):
-            cmp = c["labels"]["comparison"]
-            verdict = "REGRESSED " + ", ".join(cmp["regressions"]) if cmp["regressions"] else "ok"
-            if cmp.get("mismatches") and not cmp.get("forced"):
-                verdict = "NOT COMPARED: measured on another " + ", ".join(cmp["mismatches"])
-            elif cmp.get("cautions"):
-                verdict += " (host not quiet: " + ", ".join(cmp["cautions"]) + ")"
-            tr.write_line(f"  {c['key']}: {verdict}")
+    every = report.load_cells(session.results_dir)
+    for label, head in (("ab", "interleaved A/B comparison"),
+                        ("comparison", f"comparison with baseline {session.settings['compare']!r}")):
+        cells = [c for c in every if c.get("labels", {}).get(label)]
+        if not cells:
+            continue
+        tr.write_line(f"{head} (tolerance {session.settings['tolerance']}; family-wise alpha "
+                      f"{session.settings['alpha']}):")
+        family: list[tuple[str, vd.Verdict]] = []
+        for c in sorted(cells, key=lambda c: c.get("uid", c["key"])):
+            cmp = c["labels"][label]
+            verdict = cmp.get("summary", "")
+            if cmp.get("cautions") and not cmp.get("mismatches"):
+                verdict += " (caution: " + ", ".join(cmp["cautions"]) + ")"
+            tr.write_line(f"  {c.get('uid', c['key'])}: {verdict}")
             for line in cmp["lines"]:
                 tr.write_line(f"    {line.strip()}")
+            family += [(c["key"], vd.to_verdict(v)) for v in cmp.get("verdicts") or []]
+        counts = {w: sum(v.verdict == w for _, v in family) for w in vd.VERDICTS}
+        adjusted = vd.holm([v.p for _, v in family])
+        holm_hits = sum(1 for (_, v), p in zip(family, adjusted)
+                        if p is not None and p <= float(session.settings["alpha"]) and v.verdict == vd.REGRESSED)
+        tr.write_line(f"  {len(family)} comparisons: " + ", ".join(f"{n} {w}" for w, n in counts.items() if n)
+                      + f"; each at its share of alpha {session.settings['alpha']} (Bonferroni); "
+                        f"Holm's adjusted p confirms {holm_hits} of the {counts[vd.REGRESSED]} regression(s)")
+    summarise_gate_failures(session, tr)
     if session.settings["save"]:
         from pytest_slamsqueeze.evaluation import baseline
 
-        path = baseline.save(report.load_cells(session.results_dir), session.baseline_dir, session.settings["save"])
-        tr.write_line(f"saved baseline {session.settings['save']!r}: {path}")
+        saved, skipped = baseline.save(report.load_cells(session.results_dir), session.baseline_dir,
+                                       session.settings["save"])
+        where = baseline.baseline_dir(session.baseline_dir, session.settings["save"])
+        tr.write_line(f"saved baseline {session.settings['save']!r}: {len(saved)} cell(s) into {where} "
+                      "(only the cells this session ran; the others stay as they were)")
+        for line in skipped:
+            tr.write_line(f"  not saved: {line}")
 
+
+def summarise_gate_failures(session: SqueezeSession, tr: Any) -> None:
+    for line in session.gate_failures:
+        tr.write_line(f"  NOT COMPARED (its test was selected): {line}")
+    if session.gate_failures:
+        tr.write_line(f"  {len(session.gate_failures)} baseline cell(s) compared nothing: the session fails; "
+                      "deselect their tests on purpose with -k, -m or --squeeze-systems")
 
 
 def findings_context(session: SqueezeSession) -> Any:
