@@ -246,3 +246,14 @@ def test_an_aa_pair_of_the_issue_is_not_a_regression_at_the_sessions_level() -> 
     now = three(12.0, 27.0, 42.0)
     cmp = baseline.compare(now, base, {"loss": 5}, alpha=vd.bonferroni(0.05, 16 * 2))
     assert not cmp.regressed and cmp.inconclusive == ["loss"]
+
+
+def test_resource_thresholds_are_asserted_like_frame_loss() -> None:
+    from pytest_slamsqueeze.evaluation.assertions import SlamAssertionError, assert_run
+
+    c = cell([run(k, 20, mem=m) for k, m in enumerate((400, 810, 405), 1)])
+    assert_run(c, max_mem_peak_mb=900, max_cpu_mean_cores=1.0)
+    with pytest.raises(SlamAssertionError, match=r"memory peak +810.00 MB +<= 500 MB +FAIL"):
+        assert_run(c, max_mem_peak_mb=500)
+    with pytest.raises(TypeError, match="unknown threshold"):
+        assert_run(c, max_memory=1)

@@ -61,7 +61,7 @@ def phase_table(cells: list[dict[str, Any]]) -> str | None:
     return "Per phase (range over runs):\n" + "\n".join("  " + r for r in rows)
 
 
-def write_all(results_dir: Path, spread: str = "none", plots_drawn: str = "all") -> list[Path]:
+def write_all(results_dir: Path, spread: str = "pm", plots_drawn: str = "all") -> list[Path]:
     """results.json, per experiment table Markdown, CSV and LaTeX, and the plots ``plots_drawn`` names
     (see plots.write_all); returns the files written."""
     results_dir = Path(results_dir)
@@ -88,8 +88,8 @@ def write_all(results_dir: Path, spread: str = "none", plots_drawn: str = "all")
 def report_main(argv: list[str]) -> int:
     ap = argparse.ArgumentParser(prog="slamsqueeze report", description="Re-render tables and plots from a results folder.")
     ap.add_argument("results_dir", type=Path)
-    ap.add_argument("--spread", choices=SPREADS, default="none",
-                    help="show the spread over repeats: pm = mean±sd, range = min–max (default: none)")
+    ap.add_argument("--spread", choices=SPREADS, default="pm",
+                    help="show the spread over repeats: pm = mean±sd, range = min–max (default: pm)")
     ap.add_argument("--plots", choices=plots.PLOTS, default="all",
                     help="which runs get a timeline and trajectory plot: all (default), failed (those that failed, "
                          "were invalid or carry a warning) or none (no plots at all)")

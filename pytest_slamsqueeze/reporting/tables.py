@@ -80,7 +80,7 @@ def tables(cells: list[dict[str, Any]]) -> list[Table]:
         order[key][col] = min(order[key].get(col, 10**6), int(cell.get("labels", {}).get("column_index", 0)))
         row = row_label(cell, len(hosts[key]) > 1)
         table.rows.setdefault(row, {})[col] = cell
-        notes = ["* cap above this host's cores: not binding"] if col.endswith("*") else []
+        notes = ["* cap at or above this host's cores: not binding"] if col.endswith("*") else []
         notes += [f"vocabulary of {row}: {v}" for v in vocabularies(cell)]
         if not_quiet(cell):
             notes.append(f"{NOT_QUIET_MARK} the host was not quiet during a run (others used its CPU, or it ran "

@@ -196,7 +196,8 @@ OPTIONS = [
            "with itself reports any regression", default=0.05, type=_alpha),
     Option("compare-fail", "which verdicts fail a test: regressed, or inconclusive too (the repeats could not "
            "tell; the line says how many would)", default="regressed", type=_compare_fail),
-    Option("spread", "spread over repeats in the tables: pm (mean±sd), range (min–max) or none", default="none",
+    Option("spread", "spread over repeats in the tables, shown wherever a cell has more than one run: pm "
+           "(mean±sd), range (min–max) or none", default="pm",
            type=_spread),
     Option("plots", "per-run timeline and trajectory plots at the session's end: all, failed (only runs that "
            "failed, were invalid or carry a warning; about 1 s of CPU per run saved) or none (no plots); "

@@ -30,7 +30,9 @@ MARKERS = [
     "rate=None, capacity=None, policy=None, warmup=None, frames=None, runtime=None): the constraint settings; list "
     "values are "
     "axes of the matrix",
-    "slam_assert(max_frame_loss_pct=None, min_poses=None, max_ate_m=None, max_spe_m=None, max_rpe_m=None, min_coverage_pct=None, must_succeed=True): "
+    "slam_assert(max_frame_loss_pct=None, min_poses=None, max_ate_m=None, max_spe_m=None, max_rpe_m=None, "
+    "min_coverage_pct=None, max_mem_peak_mb=None, max_cpu_mean_cores=None, max_cpu_peak_cores=None, "
+    "max_handoff_p99_ms=None, max_startup_s=None, must_succeed=True): "
     "thresholds asserted automatically after the test body",
 ]
 

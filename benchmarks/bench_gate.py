@@ -1,0 +1,106 @@
+"""The gate's false alarms and power, measured: A/A and planted A/B sessions, with their verdicts counted.
+
+    python benchmarks/bench_gate.py --mode ab --pairs 5 --out /tmp/gate      # interleaved A/A
+    python benchmarks/bench_gate.py --mode baseline --pairs 5 --out /tmp/gate  # save, then compare
+    python benchmarks/bench_gate.py --mode ab --burn-ms 30 --pairs 5 --out /tmp/gate  # planted regression
+
+Each pair runs E1's deadline and binding cells of both ORB-SLAM3 rows on the
+embedded sequence (``-k "not no-deadline and not cpu4" --squeeze-frames 200
+--squeeze-repeats 3`` by default; ``--pytest-args`` replaces them) through
+``benchmarks/planted.py``'s adapter, whose ``burn_ms`` is 0 on side A and
+``--burn-ms`` on side B (0: the same code on both sides). ``--drift`` starts
+a stress-ng CPU worker half-way through each compared session. It prints
+and writes (``OUT/summary.json``) per pair the count of cells per verdict.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import threading
+import time
+from collections import Counter
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parent.parent
+DEFAULT = ["suites/e1_cpu.py", "-k", "not no-deadline and not cpu4", "--squeeze-frames", "200",
+           "--squeeze-repeats", "3"]
+SYSTEM = "planted:PlantedOrbSlam3"
+
+
+def _pytest(args: list[str], log: Path, drift_after: float | None) -> int:
+    env = dict(os.environ, PYTHONPATH=f"{REPO / 'benchmarks'}:{os.environ.get('PYTHONPATH', '')}")
+    cmd = [sys.executable, "-m", "pytest", *args, "--squeeze-systems", SYSTEM, "-p", "no:cacheprovider", "-q"]
+    stress: list[subprocess.Popen] = []
+    with open(log, "w") as fh:
+        proc = subprocess.Popen(cmd, cwd=REPO, env=env, stdout=fh, stderr=subprocess.STDOUT)
+        timer = None
+        if drift_after is not None:
+            def start() -> None:
+                stress.append(subprocess.Popen(["stress-ng", "--cpu", "1", "--cpu-method", "double", "--quiet"]))
+            timer = threading.Timer(drift_after, start)
+            timer.start()
+        code = proc.wait()
+        if timer is not None:
+            timer.cancel()
+        for p in stress:
+            p.terminate()
+            p.wait()
+    return code
+
+
+def _verdicts(results: Path, label: str) -> dict[str, object]:
+    cells = []
+    for path in sorted((results / "cells").glob("*.json")):
+        cmp = json.loads(path.read_text()).get("labels", {}).get(label)
+        if cmp:
+            cells.append(cmp)
+    by_cell = Counter(c["summary"].split(" ")[0] if not c["summary"].startswith("no change") else "no change"
+                      for c in cells)
+    by_metric = Counter(v["verdict"] for c in cells for v in c.get("verdicts") or [])
+    loss = [(c["key"], next((v["verdict"] for v in c.get("verdicts") or [] if v["metric"] == "loss"), None))
+            for c in cells]
+    return {"cells": len(cells), "by_cell": dict(by_cell), "by_metric": dict(by_metric), "loss": loss}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--mode", choices=("ab", "baseline"), default="ab")
+    ap.add_argument("--pairs", type=int, default=1)
+    ap.add_argument("--burn-ms", type=float, default=0.0)
+    ap.add_argument("--drift", action="store_true", help="stress-ng --cpu 1 from half-way through each compared session")
+    ap.add_argument("--drift-after", type=float, default=300.0, help="seconds into the session for --drift")
+    ap.add_argument("--out", type=Path, required=True)
+    ap.add_argument("--pytest-args", nargs=argparse.REMAINDER, default=None)
+    args = ap.parse_args()
+    extra = args.pytest_args or DEFAULT
+    args.out.mkdir(parents=True, exist_ok=True)
+    drift = args.drift_after if args.drift else None
+    summary = []
+    for k in range(1, args.pairs + 1):
+        pair = args.out / f"pair{k}"
+        started = time.monotonic()
+        if args.mode == "ab":
+            code = _pytest([*extra, f"--squeeze-results={pair / 'ab'}", "--squeeze-variant=a:option.burn_ms=0",
+                            f"--squeeze-variant=b:option.burn_ms={args.burn_ms:g}"], args.out / f"pair{k}-ab.log", drift)
+            got = _verdicts(pair / "ab", "ab")
+        else:
+            base = [*extra, f"--squeeze-baselines={pair / 'baselines'}"]
+            _pytest([*base, f"--squeeze-results={pair / 'save'}", "--squeeze-save=main"],
+                    args.out / f"pair{k}-save.log", None)
+            if args.burn_ms:
+                print("note: --burn-ms applies to A/B mode only", file=sys.stderr)
+            code = _pytest([*base, f"--squeeze-results={pair / 'compare'}", "--squeeze-compare=main"],
+                           args.out / f"pair{k}-compare.log", drift)
+            got = _verdicts(pair / "compare", "comparison")
+        got.update(pair=k, exit=code, wall_s=round(time.monotonic() - started, 1))
+        summary.append(got)
+        print(json.dumps(got), flush=True)
+    (args.out / "summary.json").write_text(json.dumps(summary, indent=2))
+
+
+if __name__ == "__main__":
+    main()
