@@ -17,6 +17,8 @@ from pytest_slamsqueeze.evaluation import verdict as vd
 from pytest_slamsqueeze.evaluation.results import Cell, RunResult
 from pytest_slamsqueeze.surface.fingerprint import settings_hash
 
+pytest_plugins = ["pytester"]
+
 FP = {"identity": {"dataset": "d1", "groundtruth": "g1", "system": "orbslam3", "caps": '{"cpu": 1}',
                    "sensor": "stereo"},
       "subject": {"system_version": "pyorbslam3==0.1.1", "settings": "s1"},
@@ -257,3 +259,12 @@ def test_resource_thresholds_are_asserted_like_frame_loss() -> None:
         assert_run(c, max_mem_peak_mb=500)
     with pytest.raises(TypeError, match="unknown threshold"):
         assert_run(c, max_memory=1)
+
+
+def test_the_default_tolerance_is_parsed_like_a_given_one(pytester) -> None:
+    """It was kept as the text 'loss=5,ate=0.01,spe=0.02', so a comparison without --squeeze-tolerance
+    crashed on str.get."""
+    from pytest_slamsqueeze.surface import options
+
+    config = pytester.parseconfig()
+    assert options.resolve(config)["tolerance"] == {"loss": 5.0, "ate": 0.01, "spe": 0.02}

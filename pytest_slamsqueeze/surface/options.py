@@ -270,8 +270,9 @@ def resolve(config: pytest.Config) -> Settings:
             ini = config.getini(o.dest)
             if ini not in (None, "", []):
                 raw, source = ini, f"ini {o.dest}"
-        if raw is None or raw == []:
-            settings.values[o.name], settings.sources[o.name] = o.default, "default"
+        if raw is None or raw == []:  # a default written as text is parsed like a given value (the tolerance)
+            default = o.type(o.default) if isinstance(o.default, str) and o.type is not str else o.default
+            settings.values[o.name], settings.sources[o.name] = default, "default"
             continue
         settings.values[o.name], settings.sources[o.name] = _convert(o, raw, source), source
     for name, value in PROFILES.get(settings["profile"], {}).items():
