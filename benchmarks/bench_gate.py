@@ -66,6 +66,25 @@ def _verdicts(results: Path, label: str) -> dict[str, object]:
     return {"cells": len(cells), "by_cell": dict(by_cell), "by_metric": dict(by_metric), "loss": loss}
 
 
+def rejudge(results: Path, tolerance: str = "loss=5,ate=0.01,spe=0.02", alpha: float = 0.05) -> dict[str, object]:
+    """An interleaved session's verdicts again, with this checkout's comparison, from its cell files."""
+    from pytest_slamsqueeze.evaluation import gate, verdict
+
+    cells = {json.loads(p.read_text())["uid"]: json.loads(p.read_text()) for p in (results / "cells").glob("*.json")}
+    pairs = [(cells[c["labels"]["reference"]], c) for c in cells.values() if c.get("labels", {}).get("ab")]
+    tol = gate.parse_tolerance(tolerance)
+    level = verdict.bonferroni(alpha, len(pairs) * gate.comparisons_per_cell(tol))
+    out = []
+    for a, b in pairs:
+        cmp = gate.compare_sides(gate.Comparison(b["key"], mode="ab"), a["run_results"], b["run_results"], tol, level)
+        out.append(cmp.to_dict())
+    by_cell = Counter(c["summary"].split(" ")[0] if not c["summary"].startswith("no change") else "no change"
+                      for c in out)
+    return {"cells": len(out), "by_cell": dict(by_cell),
+            "by_metric": dict(Counter(v["verdict"] for c in out for v in c["verdicts"])),
+            "loss": [(c["key"], next(v["verdict"] for v in c["verdicts"] if v["metric"] == "loss")) for c in out]}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--mode", choices=("ab", "baseline"), default="ab")
@@ -73,9 +92,16 @@ def main() -> None:
     ap.add_argument("--burn-ms", type=float, default=0.0)
     ap.add_argument("--drift", action="store_true", help="stress-ng --cpu 1 from half-way through each compared session")
     ap.add_argument("--drift-after", type=float, default=300.0, help="seconds into the session for --drift")
-    ap.add_argument("--out", type=Path, required=True)
+    ap.add_argument("--out", type=Path)
+    ap.add_argument("--rejudge", type=Path, help="print an interleaved session's verdicts again from its results "
+                    "folder (this checkout's comparison) and exit")
     ap.add_argument("--pytest-args", nargs=argparse.REMAINDER, default=None)
     args = ap.parse_args()
+    if args.rejudge:
+        print(json.dumps(rejudge(args.rejudge)))
+        return
+    if args.out is None:
+        ap.error("--out is required")
     extra = args.pytest_args or DEFAULT
     args.out.mkdir(parents=True, exist_ok=True)
     drift = args.drift_after if args.drift else None

@@ -8,16 +8,22 @@ runs cannot tell.
 
 The method, and why this one:
 
-* **Welch's t-interval for the difference of means.** Our runs cost 25 s
-  each, so a side has 3-5 repeats. With 3 a side, a rank test (Mann-Whitney)
-  has 20 orderings, so its smallest one-sided p is 0.05: it can never decide
+* **A t-interval for the difference of means.** Our runs cost 25 s
+  each, so a side has 3-5 repeats. With 3 a side, a rank test
+  (Mann-Whitney) has 20 orderings, so its smallest one-sided p is 0.05: it can never decide
   once the session's family of comparisons is controlled; a bootstrap of
   three values has ten distinct resamples and an interval that is far too
   narrow. The t-interval uses the magnitudes, so three clearly separated runs
   a side can decide, while three runs that overlap cannot. Welch's form does
   not assume both sides spread alike (a regression often adds spread). An
   outlier inflates the spread and so pushes towards ``inconclusive``, not
-  towards a false verdict. The paper's table entries are means over the
+  towards a false verdict. With as many runs on each side (the usual
+  case: every cell has ``repeats`` runs) the degrees of freedom are the
+  pooled ``2n - 2``: with equal sizes Student's test is robust to unequal
+  spreads, and Welch-Satterthwaite's estimate, which falls towards ``n - 1``
+  whenever one side happens to spread more, would throw that robustness
+  away (at 3 a side and a family of 32, the critical t is 6.4 at 4 degrees
+  of freedom and 17.9 at 2). The paper's table entries are means over the
   repeats, so the effect is the difference the tables show; the medians are
   reported beside it.
 * **Decisions from one-sided bounds at the family's level.** ``regressed``
@@ -177,7 +183,10 @@ def compare_runs(metric: str, a: Sequence[float | None], b: Sequence[float | Non
         half = 0.0
         out.p = 0.0 if worse > 0 else (1.0 if worse < 0 else 0.5)
     else:
-        df = se2 ** 2 / sum((v / n) ** 2 / (n - 1) for v, n in ((var_a, len(va)), (var_b, len(vb))) if v > 0)
+        if len(va) == len(vb):
+            df = 2.0 * len(va) - 2.0
+        else:
+            df = se2 ** 2 / sum((v / n) ** 2 / (n - 1) for v, n in ((var_a, len(va)), (var_b, len(vb))) if v > 0)
         half = _t(1.0 - alpha, df) * math.sqrt(se2)
         from scipy.special import stdtr
 
