@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
+import time
+
 import pytest
 
 from pytest_slamsqueeze.reporting.tables import entry, tables
@@ -34,6 +38,59 @@ def test_host_load_counts_others_and_steal():
                        "10.0 % CPU steal (threshold 5 %)")
     with pytest.raises(ValueError, match="/proc/stat"):
         watch.read_cpu_times("intr 1 2 3")
+
+
+def test_the_other_workers_sessions_are_not_others_load():
+    """Under --squeeze-cpusets the other xdist workers' runs are confined to their own cores: before, their
+    CPU counted as others', so every worker's runs read "host not quiet" from the other's."""
+    hz = watch._clock_ticks()
+    a = watch.read_cpu_times(f"cpu  {100 * hz} 0 0 {1000 * hz} 0 0 0 0 0 0")
+    b = watch.read_cpu_times(f"cpu  {112 * hz} 0 0 {1008 * hz} 0 0 0 0 0 0")
+    a.t, b.t, a.harness_s, b.harness_s = 0.0, 10.0, 1.0, 2.0
+    a.peers_s, b.peers_s = {"s1-1": 50.0, "s3-3": 7.0}, {"s1-1": 55.0, "s2-2": 3.0}  # s2 began, s3 ended in it
+    load = watch.host_load(a, b, run_cpu_s=3.0)  # 12 s busy: 3 the run's, 1 the harness's, 8 the peers'
+    assert load["peers_cores"] == pytest.approx(0.8) and load["others_cores"] == pytest.approx(0.0)
+    a.peers_s, b.peers_s = {}, {}
+    assert watch.host_load(a, b, run_cpu_s=3.0)["others_cores"] == pytest.approx(0.8)  # as before: counted
+    assert "peers_cores" not in watch.host_load(a, b, run_cpu_s=3.0)
+
+
+def test_a_peer_sessions_run_and_harness_are_left_out_of_others_cpu_on_real_cgroups(session, backend):
+    """A second cgroup session, owned by a live process (as another worker's), runs a CPU burner in its group
+    while its owner burns CPU itself (as a worker's poll loop and evaluation do); the check with peers counts
+    both as the peers', not as others'."""
+    from pytest_slamsqueeze.constraints import cgroups as cg
+
+    burn = "import sys, time\nsys.stdin.readline()\nt = time.process_time()\nwhile time.process_time() - t < {}: pass\n"
+    owner = subprocess.Popen([sys.executable, "-c", burn.format(0.4) + "print('done', flush=True)\ntime.sleep(30)"],
+                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    try:
+        peer = cg.Session(backend, session_id=cg.session_id_for(owner.pid), register_atexit=False)
+        with peer:
+            group = peer.group("r-peer")
+            peers = lambda: watch.peer_sessions_cpu_s(session, is_peer=lambda pid: pid == owner.pid)  # noqa: E731
+            assert peer.id in peers() and [k for k in peers() if k.endswith("/harness")]
+            assert watch.peer_sessions_cpu_s(session) == {}  # not an xdist sibling of this process
+            host = watch.HostLoad(max_cores=0.25, peers=peers).fresh()
+            host.mark()
+            used0, owner0 = group.cpu_usage_ns(), watch._process_cpu_s(owner.pid)
+            run = subprocess.Popen([sys.executable, "-c", burn.format(0.8)], stdin=subprocess.PIPE, text=True,
+                                   preexec_fn=group.preexec())
+            run.communicate("go\n", timeout=30)
+            owner.stdin.write("go\n")
+            owner.stdin.flush()
+            assert owner.stdout.readline().strip() == "done"
+            host.mark()
+            used = (group.cpu_usage_ns() - used0) / 1e9 + watch._process_cpu_s(owner.pid) - owner0
+            load, _ = host.result(run_cpu_s=0.0)
+            assert used > 1.1 and load["peers_cores"] * load["window_s"] == pytest.approx(used, rel=0.05), load
+            assert host.first is not None and host.last is not None
+            host.first.peers_s = host.last.peers_s = {}
+            without = watch.host_load(host.first, host.last, 0.0)
+            assert without["others_cores"] - load["others_cores"] == pytest.approx(load["peers_cores"], abs=0.05)
+    finally:
+        owner.kill()
+        owner.wait()
 
 
 def test_isolation_plans_are_disjoint_or_say_why_not():

@@ -111,6 +111,7 @@ class Orchestrator:
         self.speed = speed or HostSpeed()
         self.isolate = isolate
         self.cap_startup = cap_startup
+        self._unpin: set[int] | None = None  # the harness's cores while a run pins it (``isolate``)
 
     def execute(self, spec: RunSpec, ctx: RunContext) -> RunResult:
         out = Path(spec.out_dir)
@@ -139,12 +140,13 @@ class Orchestrator:
         handle = None
         progress: Progress | None = None
         speed_before = self.speed.probe()  # before the run's clock: start-up does not pay for it
+        self.speed.start()
         started = time.monotonic()
         timed_out = False
         stalled: str | None = None
         oom = 0
         transitions: list[dict[str, Any]] = []
-        host = watch.HostLoad(self.quiet.max_cores, self.quiet.max_steal_pct)
+        host = self.quiet.fresh()
         env = dict(spec.env)
         try:
             if self.cg is not None:
@@ -199,6 +201,7 @@ class Orchestrator:
                 if now >= next_watch:  # a few times a second: cheap, and soon enough to notice
                     next_watch = now + 0.25
                     _check_workloads(workloads)
+                    self.speed.sample(now)  # the host's speed over the whole run, not only at its two ends
                     if not gpu_checked and progress.last_delivered >= 0:
                         gpu_checked = True
                         verify.gpu_during_run(env, self._pids("slam", group, workloads) or {handle.pid},
@@ -232,6 +235,7 @@ class Orchestrator:
             oom = self._tear_down(result, handle, sampler, workloads, group)
             result.wall_s = time.monotonic() - started
             speed_after = self.speed.probe()
+            self._restore_affinity(result)
             if progress is not None:
                 progress.close()
                 if progress.ready is not None:  # events.csv's clock is the monotonic clock of this host
@@ -279,11 +283,28 @@ class Orchestrator:
             result.warnings.append(plan.note)
             return self.cpus, self.cpus, self.cpus
         try:
+            before = os.sched_getaffinity(0)
             os.sched_setaffinity(0, plan.harness)
+            self._unpin = before  # undone after the run (``_restore_affinity``): see there why
         except OSError as exc:
             result.warnings.append(f"--squeeze-isolate: could not pin the harness to {plan.harness}: {exc}")
         result.labels["isolation"] = {"harness": plan.harness, "system": plan.system, "workloads": plan.workloads}
         return pool, plan.system, plan.workloads or plan.system
+
+    def _restore_affinity(self, result: RunResult) -> None:
+        """Give the harness back the cores it had before ``_cores`` pinned it to the harness core.
+
+        Kept pinned, the next run's pool (``sched_getaffinity``) read one core: isolation stopped
+        with a warning, the runner, stress-ng and the probe ran on the harness's core, and
+        ``available_cores()`` read 1 for the rest of the session.
+        """
+        before, self._unpin = self._unpin, None
+        if before is None:
+            return
+        try:
+            os.sched_setaffinity(0, before)
+        except OSError as exc:
+            result.warnings.append(f"--squeeze-isolate: could not give the harness back cores {sorted(before)}: {exc}")
 
     def _tear_down(self, result: RunResult, handle: Any, sampler: Sampler | None, workloads: Workloads | None,
                    group: Group | None) -> int:

@@ -7,7 +7,9 @@
   makes the run invalid, naming it (the cell would claim it ran under it).
 - ``HostLoad``: CPU time used on the host outside the run's own groups and
   outside the harness (from ``/proc/stat``), and steal time, over the run;
-  above a threshold the run carries a warning: the host was not quiet.
+  above a threshold the run carries a warning: the host was not quiet. Under
+  ``--squeeze-cpusets`` the other xdist workers' groups (``peer_sessions_cpu_s``)
+  are not counted either: their runs are confined to cores of their own.
 - ``isolate``: disjoint cores for the harness, the system and the workloads.
 """
 
@@ -16,8 +18,8 @@ from __future__ import annotations
 import os
 import resource
 import time
-from dataclasses import dataclass
-from typing import Any, Iterable, Mapping
+from dataclasses import dataclass, field
+from typing import Any, Callable, Iterable, Mapping
 
 from pytest_slamsqueeze.evaluation.results import NOT_QUIET
 
@@ -71,6 +73,67 @@ class CpuTimes:
     total_s: float
     harness_s: float  # this (pytest) process, every thread
     t: float
+    peers_s: dict[str, float] = field(default_factory=dict)  # the other workers' sessions: id -> CPU seconds
+
+
+def _stat(pid: int) -> list[str]:
+    """The fields of ``/proc/PID/stat`` after the command (state first); empty when it is gone."""
+    try:
+        with open(f"/proc/{pid}/stat", encoding="ascii", errors="replace") as fh:
+            return fh.read().rsplit(")", 1)[1].split()
+    except (OSError, IndexError):
+        return []
+
+
+def _ppid(pid: int) -> int | None:
+    fields = _stat(pid)
+    return int(fields[1]) if len(fields) > 1 else None
+
+
+def _process_cpu_s(pid: int) -> float | None:
+    """The process's own CPU time, every thread (not its reaped children: a run's are in its groups)."""
+    fields = _stat(pid)
+    return (int(fields[11]) + int(fields[12])) / _clock_ticks() if len(fields) > 12 else None
+
+
+def same_parent(pid: int) -> bool:
+    """An xdist sibling: another process of the same parent (the controller starts every worker)."""
+    return pid != os.getpid() and _ppid(pid) == os.getppid()
+
+
+def peer_sessions_cpu_s(cg: Any, is_peer: Callable[[int], bool] = same_parent) -> dict[str, float]:
+    """CPU seconds used so far by each live cgroup session (``s<pid>-<start>``) beside ``cg``'s whose owner
+    ``is_peer`` (by default another xdist worker of this pytest run), and by that owner itself
+    (``<id>/harness``).
+
+    Every session's tree hangs at ``<base>/slamsqueeze/<id>``, and a session dir's counter
+    (``cpuacct.usage`` on v1, ``cpu.stat`` on v2) is hierarchical and keeps the CPU of its run
+    groups after they are removed, so one read per session covers all its runs and workloads.
+    The owner's own CPU (its poll loop, telemetry, evaluation) is the session's, as this process's
+    is: measured under ``--squeeze-cpusets`` on 2 cores, a peer's groups took 0.69-0.88 cores and
+    its harness another 0.25-0.53, which alone still marked 7 of 8 runs.
+    """
+    from pytest_slamsqueeze.constraints.cgroups import session_owner_alive
+    from pytest_slamsqueeze.constraints.cgroups.tree import SESSION_RE
+
+    out: dict[str, float] = {}
+    if cg is None or not getattr(cg, "dirs", None):
+        return out
+    backend = cg.backend
+    tree = os.path.dirname(next(iter(cg.dirs.values())))
+    for sid in backend.fs.subdirs(tree):
+        m = SESSION_RE.match(sid)
+        if m is None or sid == cg.id or not is_peer(int(m.group(1))) or not session_owner_alive(sid):
+            continue
+        paths = {k: os.path.join(os.path.dirname(d), sid) for k, d in cg.dirs.items()}
+        try:
+            out[sid] = backend.group(sid, paths).cpu_usage_ns() / 1e9
+        except (OSError, ValueError, KeyError, RuntimeError):  # it closed between the listing and the read
+            continue
+        harness = _process_cpu_s(int(m.group(1)))
+        if harness is not None:
+            out[f"s{m.group(1)}-{m.group(2)}/harness"] = harness  # once for an owner's local and podman trees
+    return out
 
 
 def _clock_ticks() -> int:
@@ -98,30 +161,43 @@ def read_cpu_times(stat_text: str | None = None) -> CpuTimes:
 
 
 def host_load(a: CpuTimes, b: CpuTimes, run_cpu_s: float) -> dict[str, Any]:
-    """Cores used outside the run's groups and the harness between ``a`` and ``b``, and steal share."""
+    """Cores used outside the run's groups, the harness and the peers' sessions between ``a`` and ``b``, and
+    steal share. A peer session that began in the window counts from 0; one that ended in it is lost (its
+    CPU then counts as others')."""
     wall = b.t - a.t
     if wall <= 0:
         return {}
-    others = (b.busy_s - a.busy_s) - run_cpu_s - (b.harness_s - a.harness_s)
+    peers = sum(max(0.0, s - a.peers_s.get(sid, 0.0)) for sid, s in b.peers_s.items())
+    others = (b.busy_s - a.busy_s) - run_cpu_s - (b.harness_s - a.harness_s) - peers
     total = b.total_s - a.total_s
-    return {
+    load = {
         "window_s": round(wall, 3),
         "others_cores": round(max(0.0, others) / wall, 3),
         "steal_pct": round(100.0 * (b.steal_s - a.steal_s) / total, 2) if total > 0 else None,
         "harness_cores": round((b.harness_s - a.harness_s) / wall, 3),
     }
+    if a.peers_s or b.peers_s:
+        load["peers_cores"] = round(peers / wall, 3)
+    return load
 
 
 class HostLoad:
     """Snapshots around a run; ``warning`` says when the host was not quiet."""
 
     def __init__(self, max_cores: float | None = DEFAULT_QUIET_CORES,
-                 max_steal_pct: float | None = DEFAULT_QUIET_STEAL_PCT) -> None:
+                 max_steal_pct: float | None = DEFAULT_QUIET_STEAL_PCT,
+                 peers: Callable[[], dict[str, float]] | None = None) -> None:
         self.max_cores = max_cores
         self.max_steal_pct = max_steal_pct
+        self.peers = peers  # CPU seconds of the sessions whose runs are not others' load (``peer_sessions_cpu_s``)
         self.first: CpuTimes | None = None
         self.last: CpuTimes | None = None
         self.error: str | None = None
+        self.peers_failed = False  # a snapshot missed the peers: none is left out (a one-sided delta is wrong)
+
+    def fresh(self) -> "HostLoad":
+        """A new check with the same settings, for the next run."""
+        return HostLoad(self.max_cores, self.max_steal_pct, self.peers)
 
     def mark(self) -> None:
         try:
@@ -129,6 +205,11 @@ class HostLoad:
         except (OSError, ValueError) as exc:
             self.error = f"quiet-host check unavailable: {exc}"
             return
+        if self.peers is not None:
+            try:
+                now.peers_s = self.peers()
+            except (OSError, ValueError, RuntimeError):  # never the run's end: the peers then count as others'
+                self.peers_failed = True
         if self.first is None:
             self.first = now
         else:
@@ -137,6 +218,8 @@ class HostLoad:
     def result(self, run_cpu_s: float) -> tuple[dict[str, Any], str | None]:
         if self.first is None or self.last is None:
             return {}, self.error
+        if self.peers_failed:
+            self.first.peers_s, self.last.peers_s = {}, {}
         load = host_load(self.first, self.last, run_cpu_s)
         if not load:
             return {}, None

@@ -61,19 +61,25 @@ class Executors:
             except (CgroupUnavailable, OSError) as exc:
                 self._cg, self._cg_reason = None, f"cgroups unavailable: {exc}"
             self._orchestrator = Orchestrator(self._cg, cgroup_reason=self._cg_reason, cpus=self.worker_cpus(),
-                                              **self._watching())
+                                              **self._watching(self._cg))
         return self._orchestrator
 
-    def _watching(self) -> dict[str, Any]:
+    def _watching(self, cg: Any) -> dict[str, Any]:
         """The orchestrator's watch settings: stall guard, quiet-host and host-speed thresholds, isolation,
-        start-up cap."""
+        start-up cap.
+
+        Under ``--squeeze-cpusets`` the other workers run at the same time on cores of their own: the
+        quiet-host check leaves their groups out of others' CPU (``watch.peer_sessions_cpu_s``), or every
+        run of every worker would read "host not quiet" from the others' runs.
+        """
         from pytest_slamsqueeze.run.hostspeed import HostSpeed
-        from pytest_slamsqueeze.run.watch import HostLoad
+        from pytest_slamsqueeze.run.watch import HostLoad, peer_sessions_cpu_s
 
         stall = float(self.settings["stall-timeout"])
         if self._speed is None:
             self._speed = HostSpeed(max_ratio=float(self.settings["slow-host"]))
-        return {"stall_s": stall or None, "quiet": HostLoad(max_cores=float(self.settings["quiet-cores"])),
+        peers = (lambda: peer_sessions_cpu_s(cg)) if cg is not None and self.worker_cpus() is not None else None
+        return {"stall_s": stall or None, "quiet": HostLoad(max_cores=float(self.settings["quiet-cores"]), peers=peers),
                 "isolate": bool(self.settings["isolate"]), "cap_startup": bool(self.settings["cap-startup"]),
                 "speed": self._speed}
 
@@ -95,7 +101,7 @@ class Executors:
                 session_id, lambda spec: podman.image_for(load_adapter(spec.system.adapter or spec.system.name)),
                 self.cache_dir)
             self._podman = Orchestrator(self._podman_cg, runtime=runtime, cgroup_reason=reason,
-                                        cpus=self.worker_cpus(), **self._watching())
+                                        cpus=self.worker_cpus(), **self._watching(self._podman_cg))
         return self._podman
 
     def podman_reason(self, cls: type) -> str | None:

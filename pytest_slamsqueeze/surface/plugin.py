@@ -107,6 +107,7 @@ def pytest_collection_finish(session: pytest.Session) -> None:
 def pytest_sessionfinish(session: pytest.Session) -> None:
     s = _session(session.config)
     if s.is_controller:
+        s.rejudge_host_speed()  # before anything reads the cells
         s.junit_suite_properties(session.config)  # before junitxml writes the file
         failed = s.finish_gate(session.config)  # baseline cells that compared nothing
         s.finish_findings(session.config)  # a finding's check that raised

@@ -461,6 +461,16 @@ class SqueezeSession:
                                  + (" ..." if len(deselected) > 8 else ""))
         return missing
 
+    def rejudge_host_speed(self) -> None:
+        """Every run's host-speed mark against the whole session (its first runs too), before anything reads
+        the cells: the tables' ``!``, the findings' caveat, the baseline's saved warnings."""
+        if not (self.results_dir / "cells").is_dir():
+            return
+        from pytest_slamsqueeze.run import hostspeed
+
+        out = hostspeed.rejudge(self.results_dir, float(self.settings["slow-host"]))
+        self.messages += [h["note"] for h in out["hosts"].values() if h.get("note")]
+
     def finish_gate(self, config: pytest.Config) -> bool:
         """At the session's end: whether baseline cells compared nothing (a failed JUnit testcase says which)."""
         missing = self.check_baseline_coverage()
