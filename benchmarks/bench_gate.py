@@ -52,18 +52,19 @@ def _pytest(args: list[str], log: Path, drift_after: float | None) -> int:
     return code
 
 
-def _verdicts(results: Path, label: str) -> dict[str, object]:
-    cells = []
-    for path in sorted((results / "cells").glob("*.json")):
-        cmp = json.loads(path.read_text()).get("labels", {}).get(label)
-        if cmp:
-            cells.append(cmp)
-    by_cell = Counter(c["summary"].split(" ")[0] if not c["summary"].startswith("no change") else "no change"
+def _count(cells: list[dict[str, object]]) -> dict[str, object]:
+    """Per-cell verdicts (the comparison's summary word), per-metric verdicts, and each cell's loss verdict."""
+    by_cell = Counter("no change" if c["summary"].startswith("no change") else c["summary"].split(" ")[0]
                       for c in cells)
-    by_metric = Counter(v["verdict"] for c in cells for v in c.get("verdicts") or [])
-    loss = [(c["key"], next((v["verdict"] for v in c.get("verdicts") or [] if v["metric"] == "loss"), None))
-            for c in cells]
-    return {"cells": len(cells), "by_cell": dict(by_cell), "by_metric": dict(by_metric), "loss": loss}
+    return {"cells": len(cells), "by_cell": dict(by_cell),
+            "by_metric": dict(Counter(v["verdict"] for c in cells for v in c.get("verdicts") or [])),
+            "loss": [(c["key"], next((v["verdict"] for v in c.get("verdicts") or [] if v["metric"] == "loss"), None))
+                     for c in cells]}
+
+
+def _verdicts(results: Path, label: str) -> dict[str, object]:
+    cells = [json.loads(p.read_text()).get("labels", {}).get(label) for p in sorted((results / "cells").glob("*.json"))]
+    return _count([c for c in cells if c])
 
 
 def rejudge(results: Path, tolerance: str = "loss=5,ate=0.01,spe=0.02", alpha: float = 0.05) -> dict[str, object]:
@@ -74,15 +75,8 @@ def rejudge(results: Path, tolerance: str = "loss=5,ate=0.01,spe=0.02", alpha: f
     pairs = [(cells[c["labels"]["reference"]], c) for c in cells.values() if c.get("labels", {}).get("ab")]
     tol = gate.parse_tolerance(tolerance)
     level = verdict.bonferroni(alpha, len(pairs) * gate.comparisons_per_cell(tol))
-    out = []
-    for a, b in pairs:
-        cmp = gate.compare_sides(gate.Comparison(b["key"], mode="ab"), a["run_results"], b["run_results"], tol, level)
-        out.append(cmp.to_dict())
-    by_cell = Counter(c["summary"].split(" ")[0] if not c["summary"].startswith("no change") else "no change"
-                      for c in out)
-    return {"cells": len(out), "by_cell": dict(by_cell),
-            "by_metric": dict(Counter(v["verdict"] for c in out for v in c["verdicts"])),
-            "loss": [(c["key"], next(v["verdict"] for v in c["verdicts"] if v["metric"] == "loss")) for c in out]}
+    return _count([gate.compare_sides(gate.Comparison(b["key"], mode="ab"), a["run_results"], b["run_results"], tol,
+                                      level).to_dict() for a, b in pairs])
 
 
 def main() -> None:

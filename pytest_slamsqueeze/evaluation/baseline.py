@@ -35,7 +35,7 @@ from typing import Any
 
 from pytest_slamsqueeze.core.files import write_json_atomic
 from pytest_slamsqueeze.evaluation import gate
-from pytest_slamsqueeze.evaluation.gate import Comparison, parse_tolerance  # noqa: F401  (the options' parser)
+from pytest_slamsqueeze.evaluation.gate import Comparison
 from pytest_slamsqueeze.evaluation.results import not_quiet
 
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,99}$")

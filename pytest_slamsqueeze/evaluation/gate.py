@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from pytest_slamsqueeze.evaluation import verdict as vd
+from pytest_slamsqueeze.evaluation.results import spread_stats
 
 EVERY, SUCCEEDED = "every valid run", "succeeded runs"
 # (tolerance key, run-record field, unit, higher is worse, which runs)
@@ -189,7 +190,7 @@ def compare_sides(cmp: Comparison, a: list[dict[str, Any]], b: list[dict[str, An
                      + (f": {v.reason}" if v.reason else ""))
     for key, attr, unit, higher_worse, which in gated(tolerance):
         va, vb = side_values(a, attr, which), side_values(b, attr, which)
-        mean_a = vd.compare_runs(key, va, va).mean_a
+        mean_a = spread_stats(va)["mean"]
         if key in tolerance or f"{key}%" in tolerance:
             tol = max(tolerance.get(key, 0.0),
                       tolerance.get(f"{key}%", 0.0) / 100.0 * abs(mean_a) if mean_a is not None else 0.0)

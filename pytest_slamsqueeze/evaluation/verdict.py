@@ -50,6 +50,8 @@ import math
 from dataclasses import asdict, dataclass
 from typing import Any, Sequence
 
+from pytest_slamsqueeze.evaluation.results import spread_stats
+
 REGRESSED, IMPROVED, NO_CHANGE, INCONCLUSIVE = "regressed", "improved", "no change", "inconclusive"
 VERDICTS = (REGRESSED, IMPROVED, NO_CHANGE, INCONCLUSIVE)
 MIN_REPEATS = 2  # a side's spread needs two runs; fewer is inconclusive whatever the figures
@@ -124,15 +126,10 @@ def _level(pct: float) -> str:
     return f"{pct:.3g} %" if pct < 99.95 else f"{pct:.4g} %"
 
 
-def _stats(values: Sequence[float | None]) -> tuple[list[float], float | None, float | None, float]:
-    v = sorted(float(x) for x in values if x is not None and math.isfinite(float(x)))
-    if not v:
-        return v, None, None, 0.0
-    n = len(v)
-    mean = sum(v) / n
-    median = v[n // 2] if n % 2 else (v[n // 2 - 1] + v[n // 2]) / 2
-    var = sum((x - mean) ** 2 for x in v) / (n - 1) if n > 1 else 0.0
-    return v, mean, median, var
+def _stats(values: Sequence[float | None]) -> tuple[int, float | None, float | None, float]:
+    """n, mean, median and variance (n-1) of the defined values: the cells' own ``spread_stats``."""
+    st = spread_stats([float(x) for x in values if x is not None])  # a value that is no number raises here
+    return int(st["n"] or 0), st["mean"], st["median"], (st["sd"] or 0.0) ** 2
 
 
 def _t(q: float, df: float) -> float:
@@ -156,37 +153,37 @@ def _needs(var_a: float, var_b: float, distance: float, alpha: float, start: int
 def compare_runs(metric: str, a: Sequence[float | None], b: Sequence[float | None], tolerance: float = 0.0,
                  higher_is_worse: bool = True, alpha: float = 0.05, unit: str = "") -> Verdict:
     """A's and B's per-run values of one metric (None: undefined in that run) compared; see the module."""
-    va, mean_a, med_a, var_a = _stats(a)
-    vb, mean_b, med_b, var_b = _stats(b)
-    out = Verdict(metric, INCONCLUSIVE, alpha=alpha, tolerance=abs(tolerance), n_a=len(va), n_b=len(vb),
+    na, mean_a, med_a, var_a = _stats(a)
+    nb, mean_b, med_b, var_b = _stats(b)
+    out = Verdict(metric, INCONCLUSIVE, alpha=alpha, tolerance=abs(tolerance), n_a=na, n_b=nb,
                   mean_a=mean_a, mean_b=mean_b, median_a=med_a, median_b=med_b, unit=unit)
     tol = abs(tolerance)
-    if not va and not vb:
+    if not na and not nb:
         out.verdict, out.reason = NO_CHANGE, "undefined on both sides"
         return out
-    if va and not vb:
+    if na and not nb:
         out.verdict, out.reason = REGRESSED, "defined before, undefined in every run now"
         return out
-    if vb and not va:
+    if nb and not na:
         out.verdict, out.reason = IMPROVED, "undefined before, defined now"
         return out
     assert mean_a is not None and mean_b is not None
     out.effect = mean_b - mean_a
     sign = 1.0 if higher_is_worse else -1.0
     worse = sign * out.effect  # > 0: B is worse
-    if len(va) < MIN_REPEATS or len(vb) < MIN_REPEATS:
+    if na < MIN_REPEATS or nb < MIN_REPEATS:
         out.needs = 3
         out.reason = "one run a side gives no spread to judge the difference by"
         return out
-    se2 = var_a / len(va) + var_b / len(vb)
+    se2 = var_a / na + var_b / nb
     if se2 <= 0.0:  # no spread on either side: the difference is what it is
         half = 0.0
         out.p = 0.0 if worse > 0 else (1.0 if worse < 0 else 0.5)
     else:
-        if len(va) == len(vb):
-            df = 2.0 * len(va) - 2.0
+        if na == nb:
+            df = 2.0 * na - 2.0
         else:
-            df = se2 ** 2 / sum((v / n) ** 2 / (n - 1) for v, n in ((var_a, len(va)), (var_b, len(vb))) if v > 0)
+            df = se2 ** 2 / sum((v / n) ** 2 / (n - 1) for v, n in ((var_a, na), (var_b, nb)) if v > 0)
         half = _t(1.0 - alpha, df) * math.sqrt(se2)
         from scipy.special import stdtr
 
@@ -201,7 +198,7 @@ def compare_runs(metric: str, a: Sequence[float | None], b: Sequence[float | Non
         out.verdict = NO_CHANGE
     else:
         distance = abs(worse) if abs(worse) > tol else tol - abs(worse)
-        out.needs = _needs(var_a, var_b, distance, alpha, max(len(va), len(vb)) + 1)
+        out.needs = _needs(var_a, var_b, distance, alpha, max(na, nb) + 1)
     return out
 
 
