@@ -186,7 +186,8 @@ def systems_main(argv: list[str]) -> int:
     ap = argparse.ArgumentParser(prog="slamsqueeze systems", description=systems_main.__doc__)
     ap.add_argument("--cache", type=Path, default=None, help="squeeze cache (as --squeeze-cache)")
     args = ap.parse_args(argv)
-    from pytest_slamsqueeze.run.build import REPO, default_cache
+    from pytest_slamsqueeze import resources
+    from pytest_slamsqueeze.run.build import default_cache
 
     cache = (args.cache or default_cache()).expanduser()
     for name, ref in sorted(known_systems().items()):
@@ -195,9 +196,13 @@ def systems_main(argv: list[str]) -> int:
         except Exception as exc:  # a broken plug-in is listed with its error, not fatal to the listing
             print(f"{name}\n  adapter: {ref}\n  cannot be loaded: {type(exc).__name__}: {exc}\n")
             continue
-        runner = cls.runner(cache)
-        runtimes = ["local"] + (["podman"] if (REPO / "containers" / name).is_dir() else [])
-        missing = missing_for(cls, cache)
+        try:
+            runner = cls.runner(cache)
+            missing = missing_for(cls, cache)
+        except Exception as exc:  # a runner that cannot even be described is listed with its error
+            print(f"{name}\n  adapter: {ref}\n  runner cannot be described: {type(exc).__name__}: {exc}\n")
+            continue
+        runtimes = ["local"] + (["podman"] if (resources.CONTAINERS / name / "Containerfile").is_file() else [])
         print(name)
         print(f"  adapter: {ref}")
         print(f"  sensors: {', '.join(cls.sensors)}" + (f" (paper rows: {', '.join(paper_sensors(cls))})"))

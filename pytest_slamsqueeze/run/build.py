@@ -36,8 +36,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Iterator, Sequence
 
-REPO = Path(__file__).resolve().parents[2]
-NATIVE = REPO / "native"
+from pytest_slamsqueeze import resources
+
+NATIVE = resources.NATIVE
 #: what the runner contract consists of: a change here rebuilds every runner
 CONTRACT_FILES = (NATIVE / "slamsqueeze_runner.hpp", NATIVE / "deadline_iterator.hpp")
 STAMP = ".slamsqueeze-built.json"
@@ -117,7 +118,9 @@ class CmakeProject:
         folders = [os.environ.get("SLAMSQUEEZE_VENDOR")]
         if os.environ.get("SLAMSQUEEZE_DATA"):
             folders.append(str(Path(os.environ["SLAMSQUEEZE_DATA"]).parent / "vendor"))
-        folders.append(str(REPO.parent / "shared" / "vendor"))
+        top = resources.checkout()
+        if top is not None:
+            folders.append(str(top.parent / "shared" / "vendor"))
         candidates += [Path(f).expanduser() / self.tarball for f in folders if f]
         return next((c for c in candidates if c.is_file()), None)
 
@@ -155,7 +158,7 @@ class RunnerProject:
     def key(self) -> str:
         h = hashlib.sha256(f"{self.library.key}\n{' '.join(self.cmake_args)}\n".encode())
         for p in self.files():
-            h.update(str(p.relative_to(REPO) if p.is_relative_to(REPO) else p).encode() + b"\0")
+            h.update(resources.label(p).encode() + b"\0")
             h.update(p.read_bytes())
         return h.hexdigest()[:12]
 

@@ -30,9 +30,10 @@ from dataclasses import dataclass
 from importlib import metadata
 from pathlib import Path
 
+from pytest_slamsqueeze import resources
 from pytest_slamsqueeze.run.podman import IMAGE_PREFIX, INSTALL_HINT, podman_bin
 
-CONTAINERS = Path(__file__).resolve().parents[2] / "containers"
+CONTAINERS = resources.CONTAINERS
 BASE = "base"
 HASH_LABEL = "slamsqueeze.hash"
 BUILD_CA = "/run/slamsqueeze-host-ca.crt"
