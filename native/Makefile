@@ -21,7 +21,7 @@ $(BUILD)/%: %.cpp deadline_iterator.hpp | $(BUILD)
 	$(CXX) $(CXXFLAGS) -o $@ $< $(LDFLAGS)
 
 $(BUILD)/trivial_system: examples/trivial_system.cpp slamsqueeze_runner.hpp deadline_iterator.hpp | $(BUILD)
-	$(CXX) $(CXXFLAGS) -o $@ $< $(LDFLAGS)
+	$(CXX) $(CXXFLAGS) -I. -o $@ $< $(LDFLAGS)
 
 $(BUILD)/test_runner: test_runner.cpp slamsqueeze_runner.hpp deadline_iterator.hpp | $(BUILD)
 	$(CXX) $(CXXFLAGS) -o $@ $< $(LDFLAGS)

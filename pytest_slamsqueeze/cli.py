@@ -20,7 +20,10 @@ COMMANDS = {
                    "build the Podman images (containers build [NAME]) or list them"),
     "run": ("pytest_slamsqueeze.run.runner:main", "run one run spec (the runner process)"),
     "systems": ("pytest_slamsqueeze.run.adapter:systems_main", "list the SLAM systems and what each is missing"),
-    "build": ("pytest_slamsqueeze.run.build:build_main", "build a C++ system and its runner into the cache"),
+    "build": ("pytest_slamsqueeze.run.build_cli:build_main", "build a C++ system and its runner into the cache"),
+    "native": ("pytest_slamsqueeze.resources:native_main",
+               "where the C++ runner contract's headers and CMake package are"),
+    "suites": ("pytest_slamsqueeze.resources:suites_main", "the paper's suites of this installation, or --into DIR"),
 }
 
 

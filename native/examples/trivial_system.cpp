@@ -23,7 +23,7 @@
 #include <utility>
 #include <vector>
 
-#include "../slamsqueeze_runner.hpp"
+#include "slamsqueeze_runner.hpp"  // -I native/, or find_package(SlamsqueezeRunner) (examples/CMakeLists.txt)
 
 namespace ss = slamsqueeze;
 

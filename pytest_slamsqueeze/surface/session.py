@@ -56,6 +56,19 @@ def _default_cache() -> Path:
     return Path(base) / "slamsqueeze"
 
 
+def project_root(config: pytest.Config) -> Path:
+    """Where a session's results and baselines go: the rootdir, unless that is the installed package itself.
+
+    ``pytest --pyargs pytest_slamsqueeze.suites.e1_cpu`` from a user's folder
+    makes pytest's rootdir the suites' folder inside site-packages; results
+    belong to the folder the user ran from, never into an installation.
+    """
+    from pytest_slamsqueeze import resources
+
+    root = Path(config.rootpath).resolve()
+    return Path(config.invocation_params.dir) if root.is_relative_to(resources.PACKAGE) else root
+
+
 class SqueezeSession:
     def __init__(self, config: pytest.Config) -> None:
         self.config = config
@@ -75,7 +88,8 @@ class SqueezeSession:
         elif self.settings["results"]:
             self.results_dir = Path(self.settings["results"]).resolve()
         else:  # two sessions started in one second get <stamp> and <stamp>~2, never one folder
-            self.results_dir = claim_dir(config.rootpath / ".slamsqueeze", time.strftime("%Y%m%d-%H%M%S")).resolve()
+            self.results_dir = claim_dir(project_root(config) / ".slamsqueeze",
+                                         time.strftime("%Y%m%d-%H%M%S")).resolve()
             self._claimed_results = True
         self._sequences: dict[tuple[str, str], DatasetHandle] = {}
         self.executors = Executors(self.settings, self.cache_dir, self.worker_id, self.worker_count)
@@ -87,7 +101,7 @@ class SqueezeSession:
         self.progress.install()
         self._check_systems()
         _ = self.variants  # a malformed --squeeze-variant is an error before anything runs
-        self.baseline_dir = Path(self.settings["baselines"] or config.rootpath / ".slamsqueeze" / "baselines")
+        self.baseline_dir = Path(self.settings["baselines"] or project_root(config) / ".slamsqueeze" / "baselines")
         self._baseline: dict[str, Any] | None = None
         self.selected: set[str] | None = None  # node ids collected and selected (a baseline cell's test among them
         self.planned_cells = 0  # must have run); tests that run cells: the gate's family
