@@ -404,8 +404,9 @@ def open_gate(capset: CapSet, caps: dict[str, Any], out: Path, ready: float) -> 
     """Apply the first phase's CPU cap, read it back, then let the runner's clock start.
 
     The system's start-up (interpreter, imports, vocabulary and settings)
-    runs before any frame and is in no metric; under a 0.5-core cap it took
-    1.4-1.8 s instead of 0.65 s, on each run. So the CPU cap starts at ready,
+    runs before any frame and is in no frame metric (only ``startup_s``);
+    under a 0.5-core cap it took about twice as long as uncapped, on each
+    run (BENCHMARKS.md, the start gate's row). So the CPU cap starts at ready,
     and the runner delivers no frame until ``go`` exists, which is written
     only once the cap reads back as set: a cap that did not take raises
     here (CapNotApplied) and the run is invalid. The other caps hold from

@@ -1,7 +1,8 @@
 """The runner process: one run spec in, files out.
 
-It runs inside the caps (a cgroup or a container), so it does as little as it
-can besides feeding the system: it reads only delivered frames, and streams
+It runs in the run's cgroup or container (under the CPU cap from the
+orchestrator's ``go`` on, or from the spawn without a start gate), so it
+does as little as it can besides feeding the system: it reads only delivered frames, and streams
 every event to ``events.csv`` and every pose to ``poses_live.txt`` with a
 flush per line, so a crash, an OOM kill or a timeout loses nothing already
 produced. The orchestrator derives the drop log and the metrics from those
