@@ -55,8 +55,11 @@ if [ "$WITH_NATIVE" -eq 1 ]; then
   .venv/bin/slamsqueeze build all --skip-missing-sources
 fi
 if [ "$WITH_PODMAN" -eq 1 ]; then
-  # a drop-in, so a containers.conf of the machine's own stays as it is
+  # a drop-in, so a containers.conf of the machine's own stays as it is; it applies to every podman
+  # user of this machine, so say so
   conf=/etc/containers/containers.conf.d/50-slamsqueeze.conf
+  [ -f "$conf" ] || echo "install.sh: writing $conf: podman on this machine will use runc and the cgroupfs" \
+    "manager (what the podman runtime needs here); remove the file to undo it"
   $SUDO mkdir -p "$(dirname "$conf")"
   $SUDO tee "$conf" >/dev/null <<'CONF'
 # written by pytest-slamsqueeze install.sh --with-podman

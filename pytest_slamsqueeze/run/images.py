@@ -175,7 +175,11 @@ def build(name: str, force: bool = False, log: Path | None = None) -> Built:
         return Built(name, "failed", 0.0, f"no containers/{name}/Containerfile (known: {', '.join(names())})")
     if not force and built_hash(name, exe) == content_hash(name):
         return Built(name, "up to date", time.monotonic() - started)
-    log = log or Path(tempfile.gettempdir()) / f"slamsqueeze-containers-{name}.log"
+    if log is None:  # one file per build, in the cache beside the other build logs: never a shared /tmp name
+        from pytest_slamsqueeze.run.build import default_cache
+
+        log = default_cache() / "containers" / f"{name}-{time.strftime('%Y%m%d-%H%M%S')}-{os.getpid()}.log"
+    log.parent.mkdir(parents=True, exist_ok=True)
     log.write_text("")
     try:
         if name == BASE:
