@@ -1,4 +1,5 @@
-"""Fixtures the plugin's tests share: a real cgroup backend and a session that must end empty."""
+"""Fixtures the plugin's tests share (a real cgroup backend, a session that must end empty), and the hooks
+that fail a skip for a capability SLAMSQUEEZE_REQUIRE names (tests/capability.py)."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ from typing import Any, Callable, Iterator
 
 import pytest
 
+import capability
 from pytest_slamsqueeze.constraints import cgroups as cg
 from pytest_slamsqueeze.core.spec import DatasetSpec, DeadlineSpec, RunSpec, SystemSpec
 from pytest_slamsqueeze.run.build import default_cache
@@ -21,6 +23,35 @@ SQUEEZE_CACHE = Path(os.environ.get("SLAMSQUEEZE_TEST_CACHE") or Path.home() / "
     / "sessions"
 os.environ.setdefault("SLAMSQUEEZE_TEST_BUILD_CACHE", str(default_cache()))
 os.environ.setdefault("SLAMSQUEEZE_CACHE", str(SQUEEZE_CACHE))
+REQUIRED = pytest.StashKey[frozenset]()
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    """Read SLAMSQUEEZE_REQUIRE (an unknown name is a usage error, before any test runs)."""
+    config.stash[REQUIRED] = capability.required()
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo) -> Iterator[None]:
+    """A test's skip tagged with a required capability is a failure."""
+    outcome = yield
+    capability.enforce(outcome.get_result(), item.config.stash.get(REQUIRED, frozenset()))
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_make_collect_report(collector: pytest.Collector) -> Iterator[None]:
+    """A module's skip (a module-level importorskip) tagged with a required capability is a collection error."""
+    outcome = yield
+    capability.enforce(outcome.get_result(), collector.config.stash.get(REQUIRED, frozenset()))
+
+
+def pytest_terminal_summary(terminalreporter: Any, exitstatus: int, config: pytest.Config) -> None:
+    """One line per capability: how many tests skipped (or failed, where required) for it."""
+    needed = config.stash.get(REQUIRED, frozenset())
+    named = "all" if needed == set(capability.CAPABILITIES) else ",".join(c for c in capability.CAPABILITIES if c in needed)
+    terminalreporter.section(f"skips by capability ({capability.ENV}={named or 'nothing'})")
+    for line in capability.summary(terminalreporter.stats, needed):
+        terminalreporter.line(line)
 
 
 @pytest.fixture(scope="session")
@@ -42,7 +73,9 @@ def native_start(build_cache: Path, tmp_path: Path) -> Callable[..., tuple[RunSp
 
     def make(system: Any, run_id: str, frames: int = 60) -> tuple[RunSpec, Any]:
         reason = system.missing(build_cache)
-        if reason:
+        if reason:  # a C++ system's capability is its name (okvis2, openvins)
+            if system.name in capability.CAPABILITIES:
+                capability.skip(system.name, reason)
             pytest.skip(reason)
         root = ensure_rendered(build_cache / "synthetic" / "embedded-seed0-500", frames=500, seed=0)
         seq = open_dataset("synthetic", root)
@@ -66,11 +99,11 @@ def squeeze_cache() -> Path:
 @pytest.fixture(scope="session")
 def backend() -> cg.Backend:
     if os.geteuid() != 0:
-        pytest.skip("cgroups need root")
+        capability.skip("cgroups", "cgroups need root")
     try:
         return cg.detect()
     except cg.CgroupUnavailable as e:
-        pytest.skip(f"no usable cgroups on this host: {e}")
+        capability.skip("cgroups", f"no usable cgroups on this host: {e}")
 
 
 @pytest.fixture
@@ -79,7 +112,7 @@ def session(backend: cg.Backend) -> Iterator[cg.Session]:
     try:
         s = cg.Session(backend, register_atexit=False)
     except cg.CgroupUnavailable as e:
-        pytest.skip(str(e))
+        capability.skip("cgroups", str(e))
     with s:
         yield s
         leftovers = {name: g.pids() for name, g in s.groups.items() if not g.removed and g.pids()}

@@ -19,6 +19,7 @@ from typing import Iterator
 
 import pytest
 
+import capability
 from pytest_slamsqueeze.constraints import caps, cgroups as cg, pagecache
 
 MIB = 1 << 20
@@ -36,8 +37,8 @@ while True:
 def need(cap: caps.Cap, group: cg.Group) -> None:
     try:
         cap._require(group)
-    except caps.CapUnavailable as e:
-        pytest.skip(str(e))
+    except caps.CapUnavailable as e:  # the session's cgroups lack the cap's controller
+        capability.skip("cgroups", str(e))
 
 
 def cores_used(group: cg.Group, seconds: float) -> float:
@@ -69,7 +70,8 @@ def measure(group: cg.Group, seconds: float, tries: int = 3) -> tuple[float, flo
 
     A cap binds when the group hits its quota in (nearly) every period. On a
     host busy with other work the group may not even get its quota, and then
-    the figure measures the neighbours, not the cap: ``require_binding`` skips.
+    the figure measures the neighbours, not the cap: ``require_binding`` tells
+    that apart from a cap that does not bind.
     """
     for _ in range(tries):
         t0 = group.throttling()
@@ -83,9 +85,31 @@ def measure(group: cg.Group, seconds: float, tries: int = 3) -> tuple[float, flo
 
 
 def require_binding(cap: float, cores: float, share: float) -> None:
-    if share < 0.9:
-        pytest.skip(f"host too busy for a {cap}-core cap to bind: {cores:.3f} cores with only "
-                    f"{share:.0%} of periods throttled (load average {os.getloadavg()[0]:.2f})")
+    """Go on only where the cap is what limits the group: fail where it is not, skip where the host starved it.
+
+    The group's spinners want more than the cap (two processes under a 0.5-core
+    cap), so a cap that binds throttles the group in (nearly) every period. Fewer
+    than 90 % of periods throttled has two causes, which the cores used tell apart:
+
+    - the group used at least ~90 % of the cap's cores: it got its quota and was
+      still not throttled, so the quota is not what holds it. A cap that does
+      nothing (not written, written to another group, not enforced) looks just
+      so: the spinners take what the host gives and are never throttled. That is
+      a failure, never "host too busy".
+    - it got less than its quota: other work on the host took the CPU, and the
+      figure measures the neighbours, not the cap. That says nothing either way:
+      a skip tagged ``cgroups``, so a user's busy host skips with the honest
+      reason while CI, which requires cgroups (SLAMSQUEEZE_REQUIRE), fails it.
+    """
+    if share >= 0.9:
+        return
+    figures = (f"{cores:.3f} cores with only {share:.0%} of periods throttled "
+               f"(load average {os.getloadavg()[0]:.2f})")
+    if cores >= 0.9 * cap:
+        pytest.fail(f"the {cap}-core cap does not limit the group: {figures}; a binding cap throttles "
+                    "(nearly) every period")
+    capability.skip("cgroups", f"host too busy for a {cap}-core cap to bind: the group got less than its "
+                    f"quota, {figures}")
 
 
 @pytest.fixture
@@ -309,7 +333,7 @@ def test_group_counts_reads_on_a_fresh_device(session: cg.Session, fresh_device:
             f.write(os.urandom(MIB))
     g = session.group("slam")
     if not g.has("io" if g.version == 2 else "blkio"):
-        pytest.skip("no io/blkio controller in this session's cgroups")
+        capability.skip("cgroups", "no io/blkio controller in this session's cgroups")
     before = g.io_bytes().read
     _, from_disk = read_rate(g, path)
     counted = g.io_bytes().read - before

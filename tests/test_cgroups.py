@@ -18,6 +18,7 @@ from typing import Iterator
 
 import pytest
 
+import capability
 from pytest_slamsqueeze.constraints import cgroups as cg
 
 SPIN = "while True: pass"
@@ -27,14 +28,14 @@ OURS: set[str] = set()  # every session id a test here made, real or faked
 @pytest.fixture(scope="module")
 def backend() -> cg.Backend:
     if os.geteuid() != 0:
-        pytest.skip("real cgroup tests need root")
+        capability.skip("cgroups", "real cgroup tests need root")
     try:
         b = cg.detect()
         probe = cg.Session(b, register_atexit=False)
         OURS.add(probe.id)
         probe.close()
     except cg.CgroupUnavailable as e:
-        pytest.skip(f"no usable cgroups on this host: {e}")
+        capability.skip("cgroups", f"no usable cgroups on this host: {e}")
     return b
 
 

@@ -14,8 +14,10 @@ from pathlib import Path
 import psutil
 import pytest
 
-pytest.importorskip("pyorbslam3", reason="pyorbslam3 is not installed")
-cgroups = pytest.importorskip("pytest_slamsqueeze.constraints.cgroups")
+import capability
+from pytest_slamsqueeze.constraints import cgroups
+
+capability.importorskip("orbslam3", "pyorbslam3")
 
 TEST_FILE = """
 import pytest
@@ -47,7 +49,7 @@ def start_session(tmp_path: Path, data) -> tuple[subprocess.Popen, Path]:
     try:
         cgroups.detect()
     except cgroups.CgroupUnavailable as exc:
-        pytest.skip(f"cgroups unavailable: {exc}")
+        capability.skip("cgroups", f"cgroups unavailable: {exc}")
     (tmp_path / "test_long.py").write_text(textwrap.dedent(TEST_FILE))
     results = tmp_path / "results"
     proc = subprocess.Popen(

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import pytest
 
+import capability
 from pytest_slamsqueeze.run.deadline import (
     POLICIES,
     DeadlineIterator,
@@ -357,7 +358,7 @@ def native_build(tmp_path_factory) -> Path:
     """The C++ programs, built with the system compiler into a temp dir (never the repo)."""
     cxx = _find_cxx()
     if cxx is None:
-        pytest.skip("no C++ compiler found (set CXX, or install g++) to build native/")
+        capability.skip("cxx", "no C++ compiler found (set CXX, or install g++) to build native/")
     build = tmp_path_factory.mktemp("native_build")
     if shutil.which("make"):
         cmd = [["make", "-s", "-C", str(NATIVE), f"BUILD={build}", f"CXX={cxx}", "-j2", "deadline"]]

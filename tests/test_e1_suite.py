@@ -7,8 +7,10 @@ from pathlib import Path
 
 import pytest
 
+import capability
+
 pytest_plugins = ["pytester"]
-pytest.importorskip("pyorbslam3", reason="pyorbslam3 is not installed")
+capability.importorskip("orbslam3", "pyorbslam3")
 REPO = Path(__file__).resolve().parents[1]
 PROPS = ("slam.outcome", "slam.frame_loss_pct", "slam.poses", "slam.ate_m", "slam.spe_m", "slam.cpu_mean_cores",
          "slam.cap_cores")

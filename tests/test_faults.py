@@ -21,6 +21,7 @@ from pathlib import Path
 import psutil
 import pytest
 
+import capability
 from pytest_slamsqueeze.core.spec import DatasetSpec, DeadlineSpec, Phase, RunSpec, SystemSpec
 from pytest_slamsqueeze.datasets import open_dataset
 from pytest_slamsqueeze.run.orchestrator import Orchestrator, RunContext
@@ -170,7 +171,7 @@ def test_disk_full(session, tum, tmp_path):
 def test_workload_death_invalidates_the_run_naming_it(session, tum, tmp_path):
     """Before: a workload that exited mid-run went unnoticed; the cell claimed it ran under it."""
     if shutil.which("stress-ng") is None:
-        pytest.skip("stress-ng is not installed")
+        capability.skip("stress-ng", "stress-ng is not installed")
     out = tmp_path / "wl"
 
     def kill_stress_ng_once_tracking() -> None:  # as the OOM killer or a crash would, mid-run
@@ -277,7 +278,7 @@ def test_kill_9_of_the_harness_ends_runner_and_children_within_a_second(backend,
 
 
 def test_xdist_worker_crash_fails_that_test_only(pytester, tum, monkeypatch):
-    pytest.importorskip("xdist")
+    capability.importorskip("xdist", "xdist", "pytest-xdist is not installed")
     monkeypatch.setenv("PYTHONPATH", TESTS)
     pytester.makepyfile(test_crash=textwrap.dedent("""
         import os, sys

@@ -8,14 +8,16 @@ from pathlib import Path
 
 import pytest
 
+import capability
+
 pytest_plugins = ["pytester"]
 SUITES = Path(__file__).resolve().parents[1] / "suites"
 
 
 def test_e1_and_e6_on_a_short_sequence_decide_their_findings(pytester, tmp_path):
-    pytest.importorskip("pyorbslam3", reason="ORB-SLAM3 (pyorbslam3) is not installed")
+    capability.importorskip("orbslam3", "pyorbslam3", "ORB-SLAM3 (pyorbslam3) is not installed")
     if os.geteuid() != 0:
-        pytest.skip("CPU caps need cgroups, which need root")
+        capability.skip("cgroups", "CPU caps need cgroups, which need root")
     out_xml, results = tmp_path / "out.xml", tmp_path / "res"
     result = pytester.runpytest_subprocess(
         str(SUITES / "e1_cpu.py"), str(SUITES / "e6_recovery.py"), "-k", "deadline or cpu0.5 or e6", "--squeeze-sensors", "stereo",

@@ -10,7 +10,9 @@ from typing import Iterator
 
 import pytest
 
-hypothesis = pytest.importorskip("hypothesis", reason="hypothesis (test dependency) is not installed")
+import capability
+
+hypothesis = capability.importorskip("hypothesis", "hypothesis", "hypothesis (test dependency) is not installed")
 from hypothesis import HealthCheck, given, settings, strategies as st  # noqa: E402
 
 from pytest_slamsqueeze.core.trajectory import TrajectoryFormatError, read_euroc_csv, read_kitti, read_tum  # noqa: E402

@@ -26,10 +26,12 @@ from pathlib import Path
 
 import pytest
 
+import capability
+
 REPO = Path(__file__).resolve().parents[1]
 
 
-def _why_not() -> str | None:
+def _skip_unless_buildable() -> None:
     try:
         from importlib.metadata import version
 
@@ -37,13 +39,12 @@ def _why_not() -> str | None:
     except Exception:  # noqa: BLE001 - no setuptools at all
         major = 0
     if major < 77:
-        return "building the wheel offline needs setuptools>=77 in this venv (pip install '.[test]')"
+        capability.skip("wheel", "building the wheel offline needs setuptools>=77 in this venv (pip install '.[test]')")
     for tool in ("cmake", "make", os.environ.get("CXX", "g++")):
         if shutil.which(tool) is None:
-            return f"no {tool} to build the C++ trivial system"
+            capability.skip("cxx", f"no {tool} to build the C++ trivial system")
     if not Path("/usr/include/nlohmann/json.hpp").is_file():
-        return "nlohmann/json headers missing (apt-get install nlohmann-json3-dev)"
-    return None
+        capability.skip("cxx", "nlohmann/json headers missing (apt-get install nlohmann-json3-dev)")
 
 
 def _run(cmd: list[str], cwd: Path, env: dict[str, str], timeout: float = 300) -> subprocess.CompletedProcess:
@@ -54,9 +55,7 @@ def _run(cmd: list[str], cwd: Path, env: dict[str, str], timeout: float = 300) -
 
 @pytest.fixture(scope="module")
 def installed(tmp_path_factory) -> dict[str, Path]:
-    reason = _why_not()
-    if reason:
-        pytest.skip(reason)
+    _skip_unless_buildable()
     top = tmp_path_factory.mktemp("install")
     dist, venv, project = top / "dist", top / "venv", top / "project"
     project.mkdir()

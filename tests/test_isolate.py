@@ -26,6 +26,7 @@ from typing import Any
 import psutil
 import pytest
 
+import capability
 from pytest_slamsqueeze.constraints.caps import available_cores
 from pytest_slamsqueeze.core.spec import DatasetSpec, DeadlineSpec, Phase, RunSpec, SystemSpec
 from pytest_slamsqueeze.datasets import open_dataset
@@ -102,7 +103,7 @@ def test_every_isolated_run_puts_the_runner_on_the_systems_cores_and_gives_the_h
 
 def test_every_isolated_run_puts_its_workload_on_the_workloads_cores(session, tmp_path, monkeypatch):
     if shutil.which("stress-ng") is None:
-        pytest.skip("stress-ng is not installed")
+        capability.skip("stress-ng", "stress-ng is not installed")
     cores = sorted(os.sched_getaffinity(0))
     if len(cores) < 2:
         pytest.skip("isolation needs 2 cores")

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import capability
 from pytest_slamsqueeze.evaluation.metrics import (
     Alignment,
     AlignmentError,
@@ -35,11 +36,19 @@ from pytest_slamsqueeze.core.trajectory import (
     write_tum,
 )
 
-evo_sync = pytest.importorskip("evo.core.sync", reason="evo (test dependency) is not installed")
-from evo.core import geometry as evo_geometry  # noqa: E402
-from evo.core import metrics as evo_metrics  # noqa: E402
-from evo.core.trajectory import PoseTrajectory3D  # noqa: E402
-from evo.tools import file_interface  # noqa: E402
+# evo is what most tests here compare against, not what the others need: only the tests that use it
+# (marked needs_evo) skip without it, tagged "evo" (tests/capability.py)
+try:
+    from evo.core import geometry as evo_geometry
+    from evo.core import metrics as evo_metrics
+    from evo.core import sync as evo_sync
+    from evo.core.trajectory import PoseTrajectory3D
+    from evo.tools import file_interface
+except ImportError as e:
+    EVO_MISSING: str | None = f"evo (test dependency) is not installed ({type(e).__name__}: {e})"
+else:
+    EVO_MISSING = None
+needs_evo = pytest.mark.skipif(EVO_MISSING is not None, reason=capability.reason("evo", str(EVO_MISSING)))
 
 logging.getLogger("evo").setLevel(logging.ERROR)  # evo warns on every unsorted input
 
@@ -172,18 +181,19 @@ def ground_truths():
 # --------------------------------------------------------------------------- readers agree with evo's
 
 
+@needs_evo
 @pytest.mark.parametrize(
     "path,ours_reader,evo_reader",
     [
-        (TUM_GT, read_tum, file_interface.read_tum_trajectory_file),
-        (EUROC_TUM, read_tum, file_interface.read_tum_trajectory_file),
-        (EUROC_CSV, read_euroc_csv, file_interface.read_euroc_csv_trajectory),
-        (ORB_EST, read_tum, file_interface.read_tum_trajectory_file),
+        (TUM_GT, read_tum, "read_tum_trajectory_file"),  # evo's readers by name: evo may be missing here
+        (EUROC_TUM, read_tum, "read_tum_trajectory_file"),
+        (EUROC_CSV, read_euroc_csv, "read_euroc_csv_trajectory"),
+        (ORB_EST, read_tum, "read_tum_trajectory_file"),
     ],
     ids=["tum_gt", "euroc_tum", "euroc_csv", "orbslam3_est"],
 )
 def test_readers_give_evos_stamps_and_positions(path, ours_reader, evo_reader):
-    t, e = ours_reader(need(path)), evo_reader(str(path))
+    t, e = ours_reader(need(path)), getattr(file_interface, evo_reader)(str(path))
     assert np.array_equal(t.stamps, e.timestamps)
     assert np.array_equal(t.xyz, e.positions_xyz)
 
@@ -191,6 +201,7 @@ def test_readers_give_evos_stamps_and_positions(path, ours_reader, evo_reader):
 # --------------------------------------------------------------------------- ATE == evo
 
 
+@needs_evo
 @pytest.mark.parametrize("align", ["se3", "sim3"])
 @pytest.mark.parametrize("max_diff", [0.01, 0.02])
 def test_orbslam3_estimate_matches_evo(tum_gt, align, max_diff):
@@ -205,7 +216,7 @@ def test_orbslam3_estimate_matches_the_evo_ape_command(tmp_path):
     """Literally ``evo_ape tum GT EST -a``, read from its saved results."""
     exe = Path(sys.executable).parent / "evo_ape"
     if not exe.exists():
-        pytest.skip("evo_ape is not installed next to this Python")
+        capability.skip("evo", "evo_ape is not installed next to this Python")
     out = tmp_path / "res.zip"
     subprocess.run(
         [str(exe), "tum", str(need(TUM_GT)), str(ORB_EST), "-a", "--save_results", str(out), "--no_warnings"],
@@ -217,6 +228,7 @@ def test_orbslam3_estimate_matches_the_evo_ape_command(tmp_path):
     assert ours(read_tum(TUM_GT), read_tum(ORB_EST), "se3", 0.01) == pytest.approx(rmse, abs=TOL)
 
 
+@needs_evo
 @pytest.mark.parametrize("variant", list(VARIANTS))
 @pytest.mark.parametrize("gt_name", list(GROUND_TRUTHS))
 def test_derived_estimates_match_evo(ground_truths, gt_name, variant):
@@ -235,6 +247,7 @@ def test_derived_estimates_match_evo(ground_truths, gt_name, variant):
             assert ours(gt, est, align, max_diff) == pytest.approx(evo_ate(gt, est, align, max_diff), abs=TOL)
 
 
+@needs_evo
 def test_offset_between_evo_and_tum_windows():
     """A 15 ms clock offset on 30 Hz data: nothing matches at evo's 0.01 s, everything at TUM's 0.02 s."""
     rng = np.random.default_rng(8)
@@ -250,6 +263,7 @@ def test_offset_between_evo_and_tum_windows():
     assert ev.ate_m == pytest.approx(evo_ate(gt, est, "se3", 0.02), abs=TOL)
 
 
+@needs_evo
 @pytest.mark.parametrize("seed", range(12))
 def test_random_synthetic_trajectories_match_evo(seed):
     rng = np.random.default_rng(seed)
@@ -267,6 +281,7 @@ def test_random_synthetic_trajectories_match_evo(seed):
             assert ours(gt, est, align, max_diff) == pytest.approx(evo_ate(gt, est, align, max_diff), abs=TOL)
 
 
+@needs_evo
 @pytest.mark.parametrize("offset", [0.0, 0.005, 0.0165])
 def test_equal_length_trajectories_match_evo(offset):
     """Equal length: evo searches the estimate's stamps in the ground truth's, not the reverse."""
@@ -281,6 +296,7 @@ def test_equal_length_trajectories_match_evo(offset):
             assert ev.ate_m == pytest.approx(evo_ate(gt, est, "se3", max_diff), abs=TOL)
 
 
+@needs_evo
 @pytest.mark.parametrize("which", ["est", "gt", "both"])
 def test_unsorted_stamps_match_evo(which):
     """evo switches to a linear argmin search when the longer trajectory is unsorted."""
@@ -312,6 +328,7 @@ def _grid_stamps(rng: np.random.Generator, n: int, sort: bool) -> np.ndarray:
     return np.sort(s) if sort else s
 
 
+@needs_evo
 @pytest.mark.parametrize("seed", range(5))
 def test_association_pairs_identical_to_evo_including_ties(seed):
     rng = np.random.default_rng(seed)
@@ -328,6 +345,7 @@ def test_association_pairs_identical_to_evo_including_ties(seed):
             assert got == list(evo_pairs(ref, est, max_diff)), (ref_stamps, est_stamps, max_diff)
 
 
+@needs_evo
 def test_association_tie_rules_by_hand():
     # est stamp 1.005 is exactly between gt 1.00 and 1.01: evo's sorted path takes the lower one.
     gt = Trajectory([1.00, 1.01, 1.02], np.zeros((3, 3)), identity_quats(3))
@@ -343,6 +361,7 @@ def test_association_tie_rules_by_hand():
     assert evo_pairs(gt, est, 0.01) == ([1], [0])
 
 
+@needs_evo
 def test_unsorted_association_where_rounding_makes_distinct_stamps_tie():
     """fl(s - x) can be equal for different x when stamps differ wildly in magnitude."""
     # |x - 1e16| rounds to 1e16 for x = 0.0, 0.5 and -1.0 alike, so argmin takes index 0,
@@ -357,6 +376,7 @@ def test_unsorted_association_where_rounding_makes_distinct_stamps_tie():
 # --------------------------------------------------------------------------- Umeyama == evo
 
 
+@needs_evo
 @pytest.mark.parametrize("with_scale", [False, True])
 def test_umeyama_matches_evo_and_recovers_a_known_transform(with_scale):
     rng = np.random.default_rng(3)
@@ -370,6 +390,7 @@ def test_umeyama_matches_evo_and_recovers_a_known_transform(with_scale):
     assert np.allclose(Alignment(r, t, s).apply(x), y, atol=1e-9)
 
 
+@needs_evo
 def test_umeyama_reflection_is_corrected():
     rng = np.random.default_rng(5)
     x = rng.normal(size=(40, 3))
@@ -379,6 +400,7 @@ def test_umeyama_reflection_is_corrected():
     assert np.allclose(r, evo_geometry.umeyama_alignment(x.T, y.T, False)[0], atol=1e-12)
 
 
+@needs_evo
 @pytest.mark.parametrize(
     "points",
     [np.array([[0.0, 0, 0]]), np.array([[0.0, 0, 0], [1, 1, 1]]), np.c_[np.arange(10.0), np.zeros(10), np.zeros(10)]],
@@ -391,6 +413,7 @@ def test_umeyama_degenerate_is_refused_like_evo(points):
         umeyama(points, points + 1.0, False)
 
 
+@needs_evo
 @pytest.mark.parametrize("n", [3, 10, 200, 5000])
 def test_umeyama_is_bitwise_evos_also_on_the_rank_threshold(n):
     """Collinear points off the axes leave rounding noise around evo's eps threshold;
@@ -557,10 +580,11 @@ def slamsqueeze_exe() -> str:
     exe = Path(sys.executable).parent / "slamsqueeze"
     found = str(exe) if exe.exists() else shutil.which("slamsqueeze")
     if not found:
-        pytest.skip("the slamsqueeze command is not installed")
+        capability.skip("cli", "the slamsqueeze command is not installed")
     return found
 
 
+@needs_evo
 def test_cli_json_on_the_orbslam3_run(tum_gt):
     proc = subprocess.run(
         [slamsqueeze_exe(), "eval", "--gt", str(TUM_GT), "--est", str(ORB_EST), "--json"],
@@ -578,6 +602,7 @@ def test_cli_json_on_the_orbslam3_run(tum_gt):
     assert out["spe_m"] > out["ate_m"]  # GT starts ~3.6 s before the first frame: the stand-in costs
 
 
+@needs_evo
 def test_cli_options_sim3_interval_and_summary(tum_gt, capsys):
     est = read_tum(ORB_EST)
     t0, t1 = float(est.stamps[0]), float(est.stamps[-1])
@@ -628,6 +653,7 @@ def test_cli_missing_file_and_bad_arguments(tmp_path, capsys):
     assert eval_main(["--gt", str(gt), "--est", str(gt), "--interval", "5", "1"]) == 2
 
 
+@needs_evo
 def test_cli_kitti_needs_times_and_then_agrees_with_tum(tmp_path, capsys, tum_gt):
     est = read_tum(ORB_EST)
     rot = quat_wxyz_to_rotation(est.quat_wxyz)
@@ -644,6 +670,7 @@ def test_cli_kitti_needs_times_and_then_agrees_with_tum(tmp_path, capsys, tum_gt
     assert out["ate_m"] == pytest.approx(evo_ate(tum_gt, est, "se3", 0.01), abs=TOL)
 
 
+@needs_evo
 def test_cli_euroc_ground_truth(tmp_path, capsys):
     gt = read_euroc_csv(need(EUROC_CSV))
     est = derive(gt, np.random.default_rng(9), step=5, noise=0.01)
@@ -677,6 +704,7 @@ def _rotating(rng: np.random.Generator, n: int) -> Trajectory:
     return Trajectory(walk.stamps, walk.xyz, q)
 
 
+@needs_evo
 @pytest.mark.parametrize("align", ["se3", "sim3"])
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_rpe_matches_evo(seed, align):
@@ -696,6 +724,7 @@ def test_rpe_matches_evo(seed, align):
     assert ev.rpe_m == pytest.approx(evo_rpe(gt, est, align, 0.01), abs=TOL)
 
 
+@needs_evo
 def test_rpe_of_the_orbslam3_estimate_matches_evo(tum_gt):
     est = read_tum(ORB_EST)
     assert evaluate(tum_gt, est, max_diff=0.02).rpe_m == pytest.approx(evo_rpe(tum_gt, est, "se3", 0.02), abs=TOL)

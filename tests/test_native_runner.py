@@ -25,6 +25,7 @@ from pathlib import Path
 
 import pytest
 
+import capability
 from pytest_slamsqueeze.core.spec import DatasetSpec, DeadlineSpec, RunSpec, SystemSpec
 from pytest_slamsqueeze.datasets import open_dataset
 from pytest_slamsqueeze.run.deadline import DeadlineIterator, VirtualClock
@@ -53,7 +54,7 @@ def build_trivial() -> Path:
     """The C++ trivial system (``make -C native runners``), or a skip saying what building it lacks."""
     reason = _why_not_buildable()
     if reason:
-        pytest.skip(reason)
+        capability.skip("cxx", reason)
     proc = subprocess.run(["make", "-C", str(trivial_system.NATIVE), f"-j{os.cpu_count() or 1}", "runners"],
                           capture_output=True, text=True)  # two programs: 27 s in parallel, 60 s one by one
     assert proc.returncode == 0, proc.stdout + proc.stderr

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import pytest
 
+import capability
 from pytest_slamsqueeze.run.adapter import load_adapter, missing_for
 from pytest_slamsqueeze.run.build import default_cache
 
@@ -22,7 +23,8 @@ pytest_plugins = ["pytester"]
 # pytester moves HOME)
 CACHE = Path(os.environ.get("SLAMSQUEEZE_TEST_BUILD_CACHE") or default_cache())
 MISSING = missing_for(load_adapter("openvins"), CACHE)
-pytestmark = pytest.mark.skipif(bool(MISSING), reason=f"OpenVINS is not built: {MISSING}")
+pytestmark = pytest.mark.skipif(bool(MISSING),
+                                reason=capability.reason("openvins", f"OpenVINS is not built: {MISSING}"))
 
 INNER = '''
 import json, pytest

@@ -18,6 +18,8 @@ import psutil
 import pytest
 from scipy.spatial.transform import Rotation
 
+import capability
+from pytest_slamsqueeze.constraints import cgroups
 from pytest_slamsqueeze.run.adapter import load_adapter
 from pytest_slamsqueeze.datasets import open_dataset
 from pytest_slamsqueeze.run.orchestrator import Orchestrator, RunContext
@@ -25,8 +27,7 @@ from pytest_slamsqueeze.core.spec import DatasetSpec, DeadlineSpec, Phase, RunSp
 from pytest_slamsqueeze.core.trajectory import read_tum
 from pytest_slamsqueeze.evaluation.metrics import associate
 
-pytest.importorskip("pyorbslam3", reason="pyorbslam3 is not installed")
-cgroups = pytest.importorskip("pytest_slamsqueeze.constraints.cgroups")
+capability.importorskip("orbslam3", "pyorbslam3")
 
 FRAMES = 90
 sys.path.insert(0, str(Path(__file__).parent))
@@ -51,7 +52,7 @@ def cg():
     try:
         session = cgroups.Session()
     except cgroups.CgroupUnavailable as exc:
-        pytest.skip(f"cgroups unavailable: {exc}")
+        capability.skip("cgroups", f"cgroups unavailable: {exc}")
     yield session
     dirs = list(session.dirs.values())
     session.close()

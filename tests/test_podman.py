@@ -18,6 +18,7 @@ from pathlib import Path
 
 import pytest
 
+import capability
 from pytest_slamsqueeze.constraints import cgroups
 from pytest_slamsqueeze.core.spec import DatasetSpec, DeadlineSpec, Phase, RunSpec, SystemSpec
 from pytest_slamsqueeze.datasets import open_dataset
@@ -88,10 +89,10 @@ def test_without_podman_the_reason_says_how_to_install_it(monkeypatch):
 def ready():
     reason = podman.missing()
     if reason:
-        pytest.skip(reason)
+        capability.skip("podman", reason)
     reason = images.status("orbslam3")
     if reason:
-        pytest.skip(reason)
+        capability.skip("podman", reason)
 
 
 @pytest.fixture(scope="module")
@@ -108,7 +109,7 @@ def session(ready):
     try:
         s = cgroups.Session(podman_setup.spanning(cgroups.detect()), register_atexit=False)
     except cgroups.CgroupUnavailable as exc:
-        pytest.skip(f"cgroups unavailable: {exc}")
+        capability.skip("cgroups", f"cgroups unavailable: {exc}")
     yield s
     dirs = list(s.dirs.values())
     s.close()
@@ -190,9 +191,10 @@ def test_a_cpp_runner_runs_in_the_base_image_with_its_folder_mounted(ready, sess
     import trivial_system
 
     if shutil.which("g++") is None or not Path("/usr/include/nlohmann/json.hpp").is_file():
-        pytest.skip("no g++ or nlohmann/json headers to build the C++ runner (apt-get install g++ nlohmann-json3-dev)")
+        capability.skip("cxx", "no g++ or nlohmann/json headers to build the C++ runner "
+                        "(apt-get install g++ nlohmann-json3-dev)")
     if images.status("base"):
-        pytest.skip(images.status("base"))
+        capability.skip("podman", images.status("base"))
     made = subprocess.run(["make", "-C", str(trivial_system.NATIVE), "build/trivial_system"], capture_output=True,
                           text=True)
     assert made.returncode == 0, made.stdout + made.stderr
@@ -265,7 +267,7 @@ def test_a_native_system_tracks_in_its_own_image(name, min_poses, ready, session
     system = load_adapter(name)
     reason = images.status(name)
     if reason:
-        pytest.skip(reason)
+        capability.skip("podman", reason)
     spec, context = native_start(system, f"{os.getpid()}-{name}")
     runner = spec.system.runner
     build = str(Path(runner[0]).parents[1])

@@ -8,8 +8,10 @@ from pathlib import Path
 
 import pytest
 
+import capability
+
 pytest_plugins = ["pytester"]
-pytest.importorskip("pyorbslam3", reason="pyorbslam3 is not installed")
+capability.importorskip("orbslam3", "pyorbslam3")
 README = Path(__file__).resolve().parents[1] / "README.md"
 
 

@@ -15,10 +15,11 @@ from pathlib import Path
 
 import pytest
 
+import capability
 from pytest_slamsqueeze.datasets.synthetic import render
 
 pytest_plugins = ["pytester"]
-pytest.importorskip("xdist", reason="pytest-xdist is not installed")
+capability.importorskip("xdist", "xdist", "pytest-xdist is not installed")
 TESTS = Path(__file__).resolve().parent
 
 

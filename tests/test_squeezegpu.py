@@ -165,7 +165,7 @@ def test_cycler_rejects_a_bad_period():
 
 
 def test_percentile_matches_numpy():
-    np = pytest.importorskip("numpy")
+    import numpy as np  # a dependency of the package: its absence is an error, not a skip
     xs = [0.3, 0.1, 0.9, 0.5, 0.5, 0.2, 1.0]
     for q in (0, 5, 50, 95, 100):
         assert percentile(xs, q) == pytest.approx(float(np.percentile(xs, q)))

@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+import capability
 from pytest_slamsqueeze.datasets import open_dataset
 from pytest_slamsqueeze.datasets.synthetic import Params, Renderer, ensure_rendered, frame_stamps_ns, render, synth_main
 from pytest_slamsqueeze.core.trajectory import quat_wxyz_to_rotation
@@ -254,7 +255,7 @@ def _ate_se3(gt, est) -> float:
 
 
 def test_orbslam3_stereo_tracks_the_rendered_sequence(tmp_path, squeeze_cache):
-    pytest.importorskip("pyorbslam3", reason="pyorbslam3 is not installed")
+    capability.importorskip("orbslam3", "pyorbslam3")
     from pytest_slamsqueeze.core.trajectory import read_tum
 
     # both renders (this one and the vocabulary's other seed) are kept in the tests' cache: ~50 s on 2 cores

@@ -12,12 +12,14 @@ from pathlib import Path
 
 import pytest
 
+import capability
 from pytest_slamsqueeze.constraints import scenario
 from pytest_slamsqueeze.constraints.scenario import ScenarioError
 from pytest_slamsqueeze.constraints.workloads import WorkloadContext, create
 from pytest_slamsqueeze.constraints.workloads.process import SpecError
 
-needs_stress_ng = pytest.mark.skipif(shutil.which("stress-ng") is None, reason="the stress-ng class needs stress-ng")
+needs_stress_ng = pytest.mark.skipif(shutil.which("stress-ng") is None,
+                                     reason=capability.reason("stress-ng", "the stress-ng class needs stress-ng"))
 
 
 def scenario_accepts(spec: dict) -> bool:
@@ -58,7 +60,7 @@ def test_a_fractional_share_of_memory_is_refused_by_both(tmp_path: Path) -> None
 ], ids=lambda s: f"{s['kind']}-{list(s)[-1]}")
 def test_fields_the_classes_read_are_accepted_by_scenarios(spec: dict, tmp_path: Path) -> None:
     if spec["kind"].startswith("stress") and shutil.which("stress-ng") is None:
-        pytest.skip("the stress-ng class needs stress-ng")
+        capability.skip("stress-ng", "the stress-ng class needs stress-ng")
     assert class_accepts(spec, tmp_path)
     assert scenario_accepts(spec)
 
@@ -77,6 +79,6 @@ def test_fields_the_classes_read_are_accepted_by_scenarios(spec: dict, tmp_path:
 ], ids=lambda s: f"{s['kind']}-{list(s)[-1]}-{s[list(s)[-1]]}")
 def test_values_one_refuses_the_other_refuses(spec: dict, tmp_path: Path) -> None:
     if spec["kind"].startswith("stress") and shutil.which("stress-ng") is None:
-        pytest.skip("the stress-ng class needs stress-ng")
+        capability.skip("stress-ng", "the stress-ng class needs stress-ng")
     assert not class_accepts(spec, tmp_path)
     assert not scenario_accepts(spec)

@@ -18,6 +18,7 @@ from typing import Iterator
 import psutil
 import pytest
 
+import capability
 from pytest_slamsqueeze.constraints import cgroups as cg
 from pytest_slamsqueeze.constraints.workloads import WorkloadContext, WorkloadError, create
 from pytest_slamsqueeze.constraints.workloads import stressng
@@ -37,7 +38,7 @@ def nothing_left() -> Iterator[None]:
 @pytest.fixture
 def session(session: cg.Session) -> cg.Session:
     if shutil.which("stress-ng") is None:
-        pytest.skip("stress-ng is not installed (apt-get install stress-ng)")
+        capability.skip("stress-ng", "stress-ng is not installed (apt-get install stress-ng)")
     return session
 
 
@@ -124,7 +125,7 @@ def at_least(group: cg.Group, enough: float, what: str, seconds: float = 1.0, tr
 
 def test_command_lines_are_exactly_the_papers(tmp_path: Path) -> None:
     if shutil.which("stress-ng") is None:
-        pytest.skip("stress-ng is not installed (apt-get install stress-ng)")
+        capability.skip("stress-ng", "stress-ng is not installed (apt-get install stress-ng)")
     c = ctx(tmp_path)
     cpu = StressNg({"kind": "stress-cpu", "workers": 3, "method": "double"}, "c", c).command()
     assert cpu[1:] == ["--cpu", "3", "--cpu-method", "double", "--timeout", "3600s", "--metrics-brief"]
@@ -155,7 +156,7 @@ def test_command_lines_are_exactly_the_papers(tmp_path: Path) -> None:
 ])
 def test_bad_specs_are_rejected_naming_the_field(tmp_path: Path, spec: dict, field: str) -> None:
     if shutil.which("stress-ng") is None and field == "method" and spec.get("method") == "nosuchmethod":
-        pytest.skip("checking a method name needs stress-ng")
+        capability.skip("stress-ng", "checking a method name needs stress-ng")
     with pytest.raises(SpecError) as err:
         StressNg(spec, "bad", ctx(tmp_path))
     assert f"'{field}'" in str(err.value)
@@ -269,7 +270,7 @@ def wait_until(predicate, timeout: float) -> bool:
 
 def test_stop_before_start_and_after_exit_is_harmless(tmp_path: Path) -> None:
     if shutil.which("stress-ng") is None:
-        pytest.skip("stress-ng is not installed (apt-get install stress-ng)")
+        capability.skip("stress-ng", "stress-ng is not installed (apt-get install stress-ng)")
     w = StressNg({"kind": "stress-cpu"}, "never", ctx(tmp_path))
     w.stop()
     assert w.pids() == set() and not w.running() and w.info()["state"] == "not started"

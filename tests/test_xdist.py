@@ -9,9 +9,11 @@ from pathlib import Path
 
 import pytest
 
+import capability
+
 pytest_plugins = ["pytester"]
-pytest.importorskip("xdist", reason="pytest-xdist is not installed")
-pytest.importorskip("pyorbslam3", reason="pyorbslam3 is not installed")
+capability.importorskip("xdist", "xdist", "pytest-xdist is not installed")
+capability.importorskip("orbslam3", "pyorbslam3")
 REPO = Path(__file__).resolve().parents[1]
 FRAMES = "60"
 CELLS = 3  # no deadline, deadline, 0.5 cores: enough for two workers to share, half the time of all six
