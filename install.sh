@@ -23,6 +23,7 @@ done
 
 APT_PACKAGES=(
   python3 python3-venv python3-dev g++ make    # the venv and the C++ deadline iterator
+  git cmake                                    # C++ systems fetched at their pinned commits, and built
   nlohmann-json3-dev                           # the C++ runner contract (native/slamsqueeze_runner.hpp)
   stress-ng                                    # competing CPU / memory workloads
   libgl1 libegl1 libopengl0 libsm6 libice6 libx11-6 libxext6   # what the pyorbslam3 wheel links against

@@ -40,6 +40,7 @@ CAPABILITIES: dict[str, str] = {
     "xdist": "pytest-xdist (the [test] extra)",
     "hypothesis": "hypothesis (the [test] extra)",
     "cli": "the slamsqueeze command next to this Python (the package's editable install)",
+    "git": "git with its daemon (apt: git), to fetch pinned sources from a server on 127.0.0.1",
     "wheel": "setuptools>=77 and wheel (the [test] extra), to build the package's wheel offline",
 }
 

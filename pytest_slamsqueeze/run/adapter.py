@@ -3,7 +3,16 @@
 An adapter lives on both sides of the process boundary. ``missing`` and
 ``prepare`` run in the pytest process (unconstrained: training a vocabulary or
 writing a settings file must not eat the run's CPU cap); ``start``, ``track``,
-``failure`` and ``finish`` run in the runner process, inside the caps. What
+``failure`` and ``finish`` run in the runner process, in the run's cgroup.
+Memory, disk and GPU caps hold there from the runner's spawn. The CPU cap, by
+default, does not cover ``start``: once it returns the runner writes ``ready``
+and waits for the orchestrator's ``go``, which is written only after the first
+phase's CPU cap reads back as set (the start gate, ``RunSpec.start_gate``;
+``run.orchestrator.open_gate``). So ``start`` runs without the CPU cap and
+every frame under it. ``start`` runs under the CPU cap too where the run is not
+gated: in a Podman container, with a C++ runner that does not answer
+``--contract`` with the start gate, or with ``--squeeze-cap-startup``. Its time
+is part of the run's ``startup_s`` (run start to ``ready``), in no frame metric. What
 ``prepare`` returns goes into the run spec, so it must be JSON.
 
 A system whose runner is not Python (a C++ program built on
@@ -17,6 +26,7 @@ from __future__ import annotations
 import functools
 import importlib
 import inspect
+import os
 from dataclasses import dataclass
 from importlib.metadata import entry_points
 from pathlib import Path
@@ -82,6 +92,11 @@ class SystemAdapter:
 
     # -- runner process ----------------------------------------------------
     def start(self, options: dict[str, Any], sensor: str, calibration: Calibration) -> None:
+        """Load the system (vocabulary, settings) from ``options``, before the first frame.
+
+        Runs in the run's cgroup, by default before the CPU cap (the start gate: the
+        cap is set once this returns and ``ready`` is written); its time is part of ``startup_s``.
+        """
         raise NotImplementedError
 
     def track(self, frame: FrameRef, images: dict[str, np.ndarray], imu: np.ndarray) -> TrackOutput:
@@ -113,9 +128,33 @@ class NativeAdapter(SystemAdapter):
 
     The executable reads the same spec, feeds frames through the same deadline
     rules and writes the same files as the Python runner, so the orchestrator,
-    metrics and reports cannot tell them apart. Subclasses return its argv from
-    :meth:`runner` and say in :meth:`missing` how to build it.
+    metrics and reports cannot tell them apart.
+
+    A subclass that declares its build recipe -- ``library`` (a
+    :class:`~pytest_slamsqueeze.run.build.CmakeProject`: a pinned tarball, a
+    pinned git commit set, or both) and ``runner_project`` (the
+    :class:`~pytest_slamsqueeze.run.build.RunnerProject` built against it) --
+    gets :meth:`missing`, :meth:`runner`, :meth:`build` and
+    :meth:`apt_packages` from here, and ``slamsqueeze build module:Class``
+    (with ``--source DIR`` and ``--fetch``). Otherwise subclasses return the
+    executable's argv from :meth:`runner` and say in :meth:`missing` how to
+    build it.
+
+    ``source`` (else ``SLAMSQUEEZE_<LIBRARY NAME>_SOURCE``) is a local
+    checkout to build and run instead of the pinned sources: runs use its
+    build for the tree as it is now (``slamsqueeze build NAME --source DIR``
+    makes it). ``load_adapter("REF@DIR")`` is REF's adapter with ``source =
+    DIR``, so a variant can name one: ``--squeeze-variant
+    branch:system=pytest_slamsqueeze.systems.openvins.adapter:OpenVins@/src/ov-branch``
+    (see :mod:`pytest_slamsqueeze.run.build`).
     """
+
+    #: the library's build recipe (a build.CmakeProject), or None when the subclass builds its own way
+    library: ClassVar[Any] = None
+    #: the runner built against it (a build.RunnerProject)
+    runner_project: ClassVar[Any] = None
+    #: a local checkout built and run instead of the pinned sources; None: $SLAMSQUEEZE_<NAME>_SOURCE
+    source: ClassVar[str | None] = None
 
     def start(self, options: dict[str, Any], sensor: str, calibration: Calibration) -> None:
         raise TypeError(f"{type(self).__name__} runs in its own runner executable ({type(self).runner.__qualname__}), "
@@ -124,14 +163,63 @@ class NativeAdapter(SystemAdapter):
     track = finish = start  # type: ignore[assignment]
 
     @classmethod
-    def apt_packages(cls) -> tuple[str, ...]:
-        """Debian packages that building it needs (``slamsqueeze build NAME --apt-packages``)."""
-        return ()
+    def source_tree(cls) -> str | None:
+        """The local checkout this system builds and runs from, or None for the pinned sources."""
+        if cls.source:
+            return cls.source
+        if cls.library is None:
+            return None
+        return os.environ.get(cls.library.source_env_var) or None
 
     @classmethod
-    def build(cls, cache_dir: Path, tarball: str | None = None, jobs: int | None = None) -> Path:
-        """Build the system and its runner into ``cache_dir`` (``slamsqueeze build NAME``); returns the runner."""
-        raise NotImplementedError(f"{cls.__name__} has no build step")
+    def projects(cls) -> tuple[Any, Any]:
+        """(library, runner) as this class builds and runs them: the pinned ones, or the local checkout's
+        (keyed by its content now)."""
+        if cls.library is None or cls.runner_project is None:
+            raise NotImplementedError(f"{cls.__name__} declares no build recipe (library and runner_project)")
+        from pytest_slamsqueeze.run import build
+
+        return build.select(cls.library, cls.runner_project, cls.source_tree())
+
+    @classmethod
+    def missing(cls, cache_dir: Path | None = None) -> str | None:
+        if cls.library is None:
+            return super().missing(cache_dir)
+        from pytest_slamsqueeze.run.build import BuildError
+
+        try:
+            return cls.projects()[1].missing(cache_dir)
+        except BuildError as exc:  # e.g. the source tree is not a checkout of this system
+            return str(exc)
+
+    @classmethod
+    def runner(cls, cache_dir: Path) -> list[str]:
+        if cls.runner_project is None:
+            return super().runner(cache_dir)
+        return [str(cls.projects()[1].binary(cache_dir))]
+
+    @classmethod
+    def apt_packages(cls) -> tuple[str, ...]:
+        """Debian packages that building it needs (``slamsqueeze build NAME --apt-packages``)."""
+        if cls.library is None:
+            return ()
+        from pytest_slamsqueeze.run.build import RUNNER_APT
+
+        return tuple(dict.fromkeys((*cls.library.apt, *RUNNER_APT)))
+
+    @classmethod
+    def build(cls, cache_dir: Path, tarball: str | None = None, jobs: int | None = None,
+              source: str | None = None, fetch: bool = False) -> Path:
+        """Build the system and its runner into ``cache_dir`` (``slamsqueeze build NAME``); returns the runner.
+
+        ``source``: a local checkout instead of the pinned sources (default: :meth:`source_tree`);
+        ``fetch``: the pinned git commits even where a tarball is found."""
+        if cls.library is None or cls.runner_project is None:
+            raise NotImplementedError(f"{cls.__name__} has no build step")
+        from pytest_slamsqueeze.run import build
+
+        return build.build_system(cls.library, cls.runner_project, cache_dir, tarball=tarball, jobs=jobs,
+                                  source=source or (None if tarball or fetch else cls.source_tree()), fetch=fetch)
 
 
 def missing_for(cls: type[SystemAdapter], cache_dir: Path | None = None) -> str | None:
@@ -167,7 +255,13 @@ def display_name(ref: str) -> str:
 
 
 def load_adapter(ref: str) -> type[SystemAdapter]:
-    """``ref`` is a registered name or ``module:Class``."""
+    """``ref`` is a registered name or ``module:Class``; ``REF@DIR`` is REF's C++ adapter built and run from
+    the local checkout DIR (a subclass with ``source = DIR``; ``slamsqueeze build REF --source DIR`` builds it)."""
+    if "@" in ref:  # module and class names have no "@": the first one starts the folder
+        base, _, tree = ref.partition("@")
+        if not tree:
+            raise ValueError(f"{ref!r}: REF@DIR names the local checkout after the '@'")
+        return _with_source(load_adapter(base), str(Path(tree).expanduser().resolve()))
     target = known_systems().get(ref, ref)
     if ":" not in target:
         raise ValueError(f"unknown SLAM system {ref!r}; known: {', '.join(sorted(known_systems()))} (or module:Class)")
@@ -176,6 +270,15 @@ def load_adapter(ref: str) -> type[SystemAdapter]:
     if not (isinstance(cls, type) and issubclass(cls, SystemAdapter)):
         raise TypeError(f"{target} is not a SystemAdapter subclass")
     return cls
+
+
+@functools.lru_cache(maxsize=None)
+def _with_source(cls: type[SystemAdapter], tree: str) -> type[SystemAdapter]:
+    if not issubclass(cls, NativeAdapter) or cls.library is None:
+        raise TypeError(f"{cls.__module__}:{cls.__qualname__} declares no C++ build recipe, so @DIR (a local "
+                        "checkout to build) does not apply to it")
+    return type(cls.__name__, (cls,), {"source": tree, "__module__": cls.__module__,
+                                       "__qualname__": f"{cls.__qualname__}@{tree}"})
 
 
 def systems_main(argv: list[str]) -> int:

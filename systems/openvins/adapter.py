@@ -20,7 +20,6 @@ from typing import Any
 
 from pytest_slamsqueeze.datasets.base import DatasetError, FrameRef, Sequence
 from pytest_slamsqueeze.run.adapter import NativeAdapter
-from pytest_slamsqueeze.run.build import build_library, build_runner
 
 from . import build as build_mod
 from . import settings as settings_mod
@@ -33,22 +32,10 @@ class OpenVins(NativeAdapter):
     sensors = settings_mod.SENSORS
     paper_sensors = ("stereo-inertial",)
 
-    @classmethod
-    def missing(cls, cache_dir: Path | None = None) -> str | None:
-        return build_mod.RUNNER.missing(cache_dir)
-
-    @classmethod
-    def runner(cls, cache_dir: Path) -> list[str]:
-        return [str(build_mod.RUNNER.binary(cache_dir))]
-
-    @classmethod
-    def apt_packages(cls) -> tuple[str, ...]:
-        return build_mod.apt_packages()
-
-    @classmethod
-    def build(cls, cache_dir: Path, tarball: str | None = None, jobs: int | None = None) -> Path:
-        build_library(build_mod.LIBRARY, cache_dir, tarball=tarball, jobs=jobs)
-        return build_runner(build_mod.RUNNER, cache_dir, jobs=jobs)
+    # the build recipe: missing/runner/build/apt_packages come from NativeAdapter, which also builds
+    # and runs a local checkout (source, $SLAMSQUEEZE_OPENVINS_SOURCE, openvins@DIR)
+    library = build_mod.LIBRARY
+    runner_project = build_mod.RUNNER
 
     def prepare(self, sequence: Sequence, frames: list[FrameRef], sensor: str, cache_dir: Path) -> dict[str, Any]:
         calib = sequence.calibration()
@@ -71,7 +58,7 @@ class OpenVins(NativeAdapter):
             # the folders the runner reads (a container runtime mounts the paths named here):
             # the two kalibr files beside the config, and libov_msckf_lib, which the runner links
             "settings_dir": str(config.parent),
-            "library_dir": str(build_mod.LIBRARY.install_dir(cache_dir)),
+            "library_dir": str(type(self).projects()[0].install_dir(cache_dir)),
             "T_BI": calib.imu.T_BS,
             "initialisation": f"{'dynamic' if dynamic else 'static'} ({why})",
         }

@@ -1,5 +1,9 @@
 """What `slamsqueeze build openvins` builds: the pinned OpenVINS source without ROS, then our runner.
 
+The pinned source is the vendored tarball when one is found, else rpng/open_vins at the commit it was
+made from, fetched with git; ``--source DIR`` builds a local checkout instead (DIR: the repository's top,
+CMake runs on ``DIR/ov_msckf``).
+
 The library (``libov_msckf_lib``: ov_core, ov_init and ov_msckf in one, GPL-3.0)
 goes into ``<cache>/build/openvins-<key>/{src,build,install}``; the runner
 (``runner/openvins_runner.cpp``) into ``runner-<key of its sources>/`` beside it
@@ -10,7 +14,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from pytest_slamsqueeze.run.build import RUNNER_APT, CmakeProject, RunnerProject
+from pytest_slamsqueeze.run.build import RUNNER_APT, CmakeProject, GitSource, RunnerProject
+
+#: the upstream commit the tarball was made from (it leaves out ov_data/ and docs/; no submodules)
+GIT = GitSource(url="https://github.com/rpng/open_vins", commit="69488123ed9362dd44b6f28e7f4680abbff1442b")
 
 LIBRARY = CmakeProject(
     name="openvins",
@@ -21,6 +28,7 @@ LIBRARY = CmakeProject(
     apt=("cmake", "g++", "libeigen3-dev", "libopencv-dev", "libceres-dev", "libboost-dev", "libboost-system-dev",
          "libboost-filesystem-dev", "libboost-thread-dev", "libboost-date-time-dev"),
     minutes="10 min on 2 idle cores",
+    git=GIT,
 )
 RUNNER = RunnerProject(
     name="slamsqueeze_openvins_runner",
