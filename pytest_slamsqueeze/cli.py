@@ -14,6 +14,8 @@ COMMANDS = {
     "synth": ("pytest_slamsqueeze.datasets.synthetic:synth_main", "render a synthetic ASL stereo+IMU sequence"),
     "eval": ("pytest_slamsqueeze.evaluation.metrics_cli:eval_main", "ATE and SPE of a trajectory against ground truth"),
     "report": ("pytest_slamsqueeze.reporting.report:report_main", "re-render tables and plots from a results folder"),
+    "merge": ("pytest_slamsqueeze.reporting.merge:merge_main",
+              "one results folder (table, JUnit, findings, plots, baseline) from shards or hosts"),
     "cleanup": ("pytest_slamsqueeze.run.podman:cleanup_main",
                 "remove stale containers, cgroups and workloads of dead sessions"),
     "containers": ("pytest_slamsqueeze.run.images:containers_main",

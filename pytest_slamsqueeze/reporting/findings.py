@@ -120,3 +120,50 @@ def stored_context(results_dir: Path) -> Context:
         return Context.from_dict(json.loads((Path(results_dir) / "findings.json").read_text()).get("context"))
     except (OSError, ValueError, TypeError, AttributeError):
         return Context()
+
+
+FINDINGS_FILE = "slamsqueeze/findings"
+
+
+def failure_reports(nodeid: str, text: str) -> list[Any]:
+    """The pytest reports of one failed testcase (setup, call, teardown) for what fails a session as a whole."""
+    from _pytest.reports import TestReport
+
+    base = dict(nodeid=nodeid, location=(nodeid.split("::")[0], 0, nodeid), keywords={}, sections=[],
+                duration=0.0, user_properties=[])
+    return [TestReport(outcome=outcome, when=when, longrepr=longrepr, **base)
+            for when, outcome, longrepr in (("setup", "passed", None), ("call", "failed", text),
+                                            ("teardown", "passed", None))]
+
+
+def junit_reports(outcomes: list[Outcome], xunit2: bool = False) -> tuple[list[tuple[str, str]], list[Any]]:
+    """(suite properties, pytest reports) of one JUnit testcase per finding: passed (reproduced), failed (not
+    reproduced), skipped (not decidable, the reason as the skip message). Under xunit2 a testcase has no
+    properties, so they go on the suite, named ``<test id>|slam.*``."""
+    from _pytest.reports import TestReport
+
+    suite_props: list[tuple[str, str]] = []
+    reports: list[Any] = []
+    for o in outcomes:
+        nodeid = f"{FINDINGS_FILE}::{o.experiment}::finding_{o.id.replace('.', '_')}"
+        props = [("slam.finding", o.id), ("slam.verdict", o.verdict), ("slam.statement", o.title),
+                 ("slam.criterion", o.criterion), ("slam.paper", o.paper), ("slam.measured", " | ".join(o.measured))]
+        if o.reason:
+            props.append(("slam.reason", o.reason))
+        if xunit2:
+            suite_props += [(f"{nodeid}|{name}", value) for name, value in props]
+            props = []
+        base = dict(nodeid=nodeid, location=(FINDINGS_FILE, 0, o.id), keywords={o.id: 1}, sections=[],
+                    duration=0.0, user_properties=props)
+        if o.verdict == UNDECIDABLE:
+            reports.append(TestReport(outcome="skipped", when="setup",
+                                      longrepr=(FINDINGS_FILE, 0, f"Skipped: {o.reason}"), **base))
+        else:
+            detail = "\n".join([o.title, f"criterion: {o.criterion}"] + [f"measured: {m}" for m in o.measured]
+                               + [f"paper: {o.paper}"] + ([f"so: {o.reason}"] if o.reason else []))
+            reports += [TestReport(outcome="passed", when="setup", longrepr=None, **base),
+                        TestReport(outcome="failed" if o.verdict == NOT_REPRODUCED else "passed", when="call",
+                                   longrepr=f"not reproduced: {detail}" if o.verdict == NOT_REPRODUCED else None,
+                                   **base)]
+        reports.append(TestReport(outcome="passed", when="teardown", longrepr=None, **base))
+    return suite_props, reports

@@ -165,13 +165,10 @@ def add_session_failure(config: pytest.Config, nodeid: str, text: str) -> None:
     xml = _xml(config)
     if xml is None:
         return
-    from _pytest.reports import TestReport
+    from pytest_slamsqueeze.reporting.findings import failure_reports
 
-    base = dict(nodeid=nodeid, location=(nodeid.split("::")[0], 0, nodeid), keywords={}, sections=[],
-                duration=0.0, user_properties=[])
-    for when, outcome, longrepr in (("setup", "passed", None), ("call", "failed", text),
-                                    ("teardown", "passed", None)):
-        xml.pytest_runtest_logreport(TestReport(outcome=outcome, when=when, longrepr=longrepr, **base))
+    for report in failure_reports(nodeid, text):
+        xml.pytest_runtest_logreport(report)
 
 
 FINDINGS_FILE = "slamsqueeze/findings"
@@ -180,36 +177,15 @@ FINDINGS_FILE = "slamsqueeze/findings"
 def add_findings(config: pytest.Config, outcomes: list[Any]) -> None:
     """One JUnit testcase per paper finding: passed (reproduced), failed (not reproduced), skipped (not
     decidable here, with the reason). Fed to junitxml's own report handler at session end, in the
-    controller, so it works under xdist and leaves pytest's exit status and counts alone."""
+    controller, so it works under xdist and leaves pytest's exit status and counts alone
+    (``reporting.findings.junit_reports``; ``slamsqueeze merge`` writes the same ones)."""
     xml = _xml(config)
     if xml is None:
         return
-    from _pytest.reports import TestReport
+    from pytest_slamsqueeze.reporting.findings import junit_reports
 
-    from pytest_slamsqueeze.evaluation.findings import NOT_REPRODUCED, UNDECIDABLE
-
-    for o in outcomes:
-        nodeid = f"{FINDINGS_FILE}::{o.experiment}::finding_{o.id.replace('.', '_')}"
-        props = [("slam.finding", o.id), ("slam.verdict", o.verdict), ("slam.statement", o.title),
-                 ("slam.criterion", o.criterion), ("slam.paper", o.paper), ("slam.measured", " | ".join(o.measured))]
-        if o.reason:
-            props.append(("slam.reason", o.reason))
-        if getattr(xml, "family", "xunit1") == "xunit2":  # no testcase properties there: on the suite
-            for name, value in props:
-                xml.add_global_property(f"{nodeid}|{name}", value)
-            props = []
-        base = dict(nodeid=nodeid, location=(FINDINGS_FILE, 0, o.id), keywords={o.id: 1}, sections=[],
-                    duration=0.0, user_properties=props)
-        if o.verdict == UNDECIDABLE:
-            reports = [TestReport(outcome="skipped", when="setup", longrepr=(FINDINGS_FILE, 0, f"Skipped: {o.reason}"),
-                                  **base)]
-        else:
-            detail = "\n".join([o.title, f"criterion: {o.criterion}"] + [f"measured: {m}" for m in o.measured]
-                               + [f"paper: {o.paper}"] + ([f"so: {o.reason}"] if o.reason else []))
-            reports = [TestReport(outcome="passed", when="setup", longrepr=None, **base),
-                       TestReport(outcome="failed" if o.verdict == NOT_REPRODUCED else "passed", when="call",
-                                  longrepr=f"not reproduced: {detail}" if o.verdict == NOT_REPRODUCED else None,
-                                  **base)]
-        reports.append(TestReport(outcome="passed", when="teardown", longrepr=None, **base))
-        for report in reports:
-            xml.pytest_runtest_logreport(report)
+    suite_props, reports = junit_reports(outcomes, getattr(xml, "family", "xunit1") == "xunit2")
+    for name, value in suite_props:
+        xml.add_global_property(name, value)
+    for report in reports:
+        xml.pytest_runtest_logreport(report)

@@ -97,6 +97,12 @@ runtime = _one_of(RUNTIMES)
 _plots = _one_of(PLOTS)
 
 
+def _shard(s: str) -> tuple[int, int]:
+    from pytest_slamsqueeze.surface.shard import parse
+
+    return parse(s)
+
+
 def _bool(s: str) -> bool:
     low = str(s).strip().lower()
     if low in ("1", "true", "yes", "on"):
@@ -215,6 +221,9 @@ OPTIONS = [
            "not quiet' too: the host ran slower than it can (0: off)", default=1.5, type=_nonneg_float),
     Option("isolate", "pin the harness, the system and the workloads to disjoint cores (needs 2 cores, 3 with "
            "workloads; says so when the host has fewer)", default=False, type=_bool, flag=True),
+    Option("shard", "run shard K of N: a deterministic share of the session's cells, balanced by expected run "
+           "time (repeats x frames / rate; every repeat and both A/B sides of a cell in one shard; plain tests in "
+           "shard 1); `slamsqueeze merge` joins the shards' results folders", default=None, type=_shard),
     Option("cap-startup", "apply the CPU cap from the runner's spawn, so the system's start-up runs under it too "
            "(default: from the system's ready, before its first frame)", default=False, type=_bool, flag=True),
 ]

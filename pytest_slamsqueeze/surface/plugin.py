@@ -96,6 +96,12 @@ def pytest_sessionstart(session: pytest.Session) -> None:
     s.start_controller(session.config)
 
 
+@pytest.hookimpl(trylast=True)  # after -k/-m deselected theirs: the shards split what is selected
+def pytest_collection_modifyitems(session: pytest.Session, config: pytest.Config, items: list[pytest.Item]) -> None:
+    """``--squeeze-shard K/N``: keep this shard's items (surface/shard.py), deselect the others."""
+    _session(config).shard_items(config, items)
+
+
 def pytest_collection_finish(session: pytest.Session) -> None:
     """The selected tests (after -k/-m): which baseline cells must run, and the gate's family size."""
     s = _session(session.config)
@@ -111,6 +117,8 @@ def pytest_sessionfinish(session: pytest.Session) -> None:
         s.junit_suite_properties(session.config)  # before junitxml writes the file
         failed = s.finish_gate(session.config)  # baseline cells that compared nothing
         s.finish_findings(session.config)  # a finding's check that raised
+        s.finish_shard()
+        s.note_junit_file(session.config)  # copied into the results folder once junitxml has written it
         if (failed or s.finding_errors) and session.exitstatus == pytest.ExitCode.OK:
             session.exitstatus = pytest.ExitCode.TESTS_FAILED
     else:
@@ -162,6 +170,7 @@ def pytest_terminal_summary(terminalreporter: Any, exitstatus: int, config: pyte
 def pytest_unconfigure(config: pytest.Config) -> None:
     s = config.stash.get(STASH, None)
     if s is not None:
+        s.keep_junit()
         s.close()
 
 

@@ -109,6 +109,8 @@ class SqueezeSession:
         self.gate_failures: list[str] = []
         self.finding_errors: str | None = None
         self._ab: dict[str, Any] = {}  # a cell's A/B comparison, from run_cell to run_point
+        self.shard_record: dict[str, Any] | None = None  # --squeeze-shard: what this shard ran (shard.json)
+        self.junit_file: Path | None = None
         if self.settings["compare"]:
             from pytest_slamsqueeze.evaluation import baseline
 
@@ -517,8 +519,77 @@ class SqueezeSession:
     def junit_suite_properties(self, config: pytest.Config) -> None:
         junit.add_cell_suite_properties(config, self.results_dir)
 
+    # -- shards ------------------------------------------------------------------------
+    def shard_items(self, config: pytest.Config, items: list[Any]) -> None:
+        """``--squeeze-shard K/N``: keep this shard's share of ``items`` (surface/shard.py), deselect the rest and
+        record the split in ``shard.json``. Every xdist worker computes the same split."""
+        if self.settings["shard"] is None:
+            return
+        from pytest_slamsqueeze.surface import shard
+
+        k, n = self.settings["shard"]
+        kept, dropped, record = shard.split(items, self.settings, k, n, sides=2 if self.variants else 1)
+        if dropped:
+            config.hook.pytest_deselected(items=dropped)
+            items[:] = kept
+        record["host"] = remote.host_label()
+        self.shard_record = record
+        if self.local_results:
+            self._write_shard(record)
+
+    def _write_shard(self, record: dict[str, Any]) -> None:
+        from pytest_slamsqueeze.core.files import write_json_atomic
+        from pytest_slamsqueeze.surface import shard
+
+        self.results_dir.mkdir(parents=True, exist_ok=True)
+        write_json_atomic(self.results_dir / shard.FILE, record)
+
+    def finish_shard(self) -> None:
+        """At a shard's end: what ``slamsqueeze merge`` needs besides the cells (the host's findings context,
+        the baseline the shard saved, its spread), and a line saying how to merge."""
+        if self.settings["shard"] is None:
+            return
+        from pytest_slamsqueeze.surface import shard
+
+        record = self.shard_record
+        if record is None:  # the xdist controller collects nothing: its workers wrote the record
+            try:
+                record = json.loads((self.results_dir / shard.FILE).read_text())
+            except (OSError, ValueError):
+                record = {"shard": self.settings["shard"][0], "of": self.settings["shard"][1],
+                          "host": remote.host_label()}
+        ctx = getattr(self, "findings_ctx", None)
+        record.update({"findings_context": ctx.to_dict() if ctx is not None else None,
+                       "save": self.settings["save"], "spread": self.settings["spread"]})
+        self.shard_record = record
+        self._write_shard(record)
+        k, n = self.settings["shard"]
+        self.messages.append(f"shard {k}/{n}: {len(record.get('items') or [])} of {len(record.get('collected') or [])} "
+                             f"items; the paper's findings are judged on the merged folder: slamsqueeze merge "
+                             f"{self.results_dir} ... --into DIR")
+
+    def note_junit_file(self, config: pytest.Config) -> None:
+        xml = junit._xml(config)
+        self.junit_file = Path(xml.logfile) if xml is not None else None
+
+    def keep_junit(self) -> None:
+        """A copy of the session's JUnit file in its results folder (``junit.xml``), so the folder alone is
+        what ``slamsqueeze merge`` needs. Only where the folder holds results."""
+        if not self.is_controller or self.junit_file is None or not self.junit_file.is_file():
+            return
+        if not any((self.results_dir / d).exists() for d in ("cells", "skips", "shard.json")):
+            return
+        import shutil
+
+        with contextlib.suppress(OSError):
+            shutil.copyfile(self.junit_file, self.results_dir / "junit.xml")
+
     def finish_findings(self, config: pytest.Config) -> None:
-        """The paper's findings on this session's cells: findings.md/.json, and one JUnit testcase each."""
+        """The paper's findings on this session's cells: findings.md/.json, and one JUnit testcase each.
+        A shard only stores its host's context (``shard.json``): its findings are judged at the merge."""
+        if self.settings["shard"] is not None:
+            self.findings_ctx = summary.findings_context(self)
+            return
         if not any((self.results_dir / d).is_dir() for d in ("cells", "skips")):
             return
         from pytest_slamsqueeze.reporting import findings
