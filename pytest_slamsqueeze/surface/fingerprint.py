@@ -131,7 +131,8 @@ def _plain(obj: Any) -> Any:
 
 def fingerprint(system: str, cls: type, options: dict[str, Any], sequence: Sequence, frames: list[FrameRef],
                 caps: dict[str, Any], cores: int | None = None, sensor: str | None = None,
-                deadline: Any = None, phases: list[Any] | None = None) -> dict[str, dict[str, Any]]:
+                deadline: Any = None, phases: list[Any] | None = None,
+                runner: list[str] | None = None) -> dict[str, dict[str, Any]]:
     identity = {
         "dataset": selection_hash(frames),
         "groundtruth": groundtruth_hash(sequence),
@@ -144,9 +145,14 @@ def fingerprint(system: str, cls: type, options: dict[str, Any], sequence: Seque
         identity["deadline"] = json.dumps(_plain(deadline), sort_keys=True, default=str)
     if phases is not None:
         identity["scenario"] = _sha(json.dumps([_plain(p) for p in phases], sort_keys=True, default=str).encode())
+    subject = {"system_version": system_version(cls), "settings": settings_hash(options)}
+    if runner and Path(runner[0]).is_file():
+        # a C++ system's executable: built from a pinned tarball, the pinned commits or a developer's checkout
+        # (slamsqueeze build --source), so two builds of one system are two subjects even with equal settings
+        subject["runner"] = file_hash(Path(runner[0]))
     return {
         "identity": identity,
-        "subject": {"system_version": system_version(cls), "settings": settings_hash(options)},
+        "subject": subject,
         "environment": {"host_cores": cores if cores is not None else available_cores(), "cpu_model": cpu_model(),
                         "kernel": platform.release()},
     }

@@ -365,7 +365,8 @@ class SqueezeSession:
         cell.labels["fingerprint"] = fingerprint(point.system, cls, side["options"], handle.sequence, frames,
                                                  point.scenario.caps, len(self.executors.worker_cpus() or []) or None,
                                                  sensor=sensor, deadline=deadline,
-                                                 phases=point.scenario.resolve(len(frames)))
+                                                 phases=point.scenario.resolve(len(frames)),
+                                                 runner=side["runner"])
         if side["variant"] is not None:
             cell.labels["fingerprint"]["subject"]["variant"] = side["variant"].describe()
         cell.labels.update(labels or {})
