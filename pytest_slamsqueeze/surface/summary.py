@@ -43,8 +43,23 @@ def terminal_summary(session: SqueezeSession, tr: Any) -> None:
             for warning in run.get("warnings", []):
                 tr.write_line(f"warning: {run.get('run_id')}: {warning}")
     summarise_comparisons(session, tr)
-    tr.write_line(f"results: {session.results_dir} ({len(written)} report files)")
+    page = write_page(session, tr)
+    written += [page] if page is not None else []
+    tr.write_line(f"results: {session.results_dir} ({len(written)} report files"
+                  + (f"; open {page}" if page is not None else "") + ")")
     summarise_findings(session, tr)
+
+
+def write_page(session: SqueezeSession, tr: Any) -> Any:
+    """``report.html`` (reporting/html.py) from the results folder, once the tables, plots and findings are
+    written; a page that cannot be written is said, never a failed session."""
+    from pytest_slamsqueeze.reporting import html
+
+    try:
+        return html.write_html(session.results_dir, session.settings["spread"])
+    except Exception as exc:  # noqa: BLE001 - the report is a convenience beside the tables and JUnit
+        tr.write_line(f"slamsqueeze: report.html not written: {type(exc).__name__}: {exc}")
+        return None
 
 
 def summarise_findings(session: SqueezeSession, tr: Any) -> None:
