@@ -552,7 +552,8 @@ def test_report_files_and_rerender_keep_the_context(tmp_path):
 
 @pytest.mark.parametrize("family", ["xunit1", "xunit2"])
 def test_junit_gets_one_testcase_per_finding(pytester, tmp_path, family):
-    """A session that only skips still reports the findings: skipped (not decidable) testcases."""
+    """A session that only skips still reports the findings: under --squeeze-findings junit, skipped (not
+    decidable) testcases, which pytest counts as it counts its own."""
     pytester.makeini(f"[pytest]\njunit_family = {family}\n")
     pytester.makepyfile(test_x="""
         import pytest
@@ -562,12 +563,14 @@ def test_junit_gets_one_testcase_per_finding(pytester, tmp_path, family):
             pass
     """)
     xml = tmp_path / "out.xml"
-    result = pytester.runpytest_subprocess(f"--junitxml={xml}", f"--squeeze-results={tmp_path / 'res'}")
+    result = pytester.runpytest_subprocess(f"--junitxml={xml}", f"--squeeze-results={tmp_path / 'res'}",
+                                           "--squeeze-findings=junit")
     result.stdout.fnmatch_lines(["*slamsqueeze findings*", "Paper findings: 0 reproduced*14 not decidable here"])
     text = xml.read_text()
     assert text.count('classname="slamsqueeze.findings.E') == 14
     assert "every E1 cell skipped" in text
-    result.assert_outcomes(skipped=1)  # the findings do not change pytest's own counts
+    result.assert_outcomes(skipped=1 + 14)  # the JUnit file's counts are pytest's
+    assert result.ret == pytest.ExitCode.OK  # not decidable is no failure
 
 
 def test_phase_table_counts_the_saved_trajectory_per_phase():

@@ -22,7 +22,7 @@ def test_e1_and_e6_on_a_short_sequence_decide_their_findings(pytester, tmp_path)
     result = pytester.runpytest_subprocess(
         str(SUITES / "e1_cpu.py"), str(SUITES / "e6_recovery.py"), "-k", "deadline or cpu0.5 or e6", "--squeeze-sensors", "stereo",
         "--squeeze-frames", "80", "--squeeze-repeats", "1", f"--junitxml={out_xml}", f"--squeeze-results={results}",
-        "-p", "no:cacheprovider", timeout=2400)  # 4 runs; a busy 2-core host queues them on run.lock
+        "--squeeze-findings=junit", "-p", "no:cacheprovider", timeout=2400)  # 4 runs; a busy 2-core host queues them on run.lock
     result.stdout.fnmatch_lines(["*slamsqueeze findings*", "Paper findings: *"])
     data = json.loads((results / "findings.json").read_text())
     verdicts = {f["id"]: f for f in data["findings"]}

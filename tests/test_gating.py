@@ -89,7 +89,7 @@ def test_save_then_compare_gates_the_branch_not_the_noise(pytester, monkeypatch,
     monkeypatch.delenv("BURN_S")
     monkeypatch.setenv("BURN_BREAK", "1")
     broken = pytester.runpytest_subprocess(*common, "--squeeze-compare=main", "--junitxml=broken.xml", timeout=300)
-    broken.assert_outcomes(skipped=2)
+    broken.assert_outcomes(skipped=2, failed=1)  # the baseline's every_cell_compared testcase counts too
     assert broken.ret == pytest.ExitCode.TESTS_FAILED
     assert "2 baseline cell(s) compared nothing: the session fails" in broken.stdout.str()
     assert "every_cell_compared" in (pytester.path / "broken.xml").read_text()

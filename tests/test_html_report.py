@@ -32,14 +32,7 @@ from pytest_slamsqueeze.datasets.synthetic import render
 TESTS = Path(__file__).resolve().parent
 
 SYSTEM = '''
-from trivial_system import TrivialPython
-
-
-class Trivial(TrivialPython):
-    name = "trivial"
-
-    def prepare(self, sequence, frames, sensor, cache_dir):
-        return {"first_stamp": frames[0].stamp}
+from trivial_system import TrivialPrepared as Trivial, TrivialPython
 
 
 class Failing(TrivialPython):

@@ -77,8 +77,6 @@ def test_report_refuses_a_folder_that_is_not_a_results_folder(tmp_path):
 
 
 def test_xunit2_gets_each_cells_properties_on_the_suite(tmp_path):
-    from _pytest.junitxml import xml_key
-
     from pytest_slamsqueeze.surface import junit
 
     folder = write_folder(tmp_path)
@@ -87,19 +85,10 @@ def test_xunit2_gets_each_cells_properties_on_the_suite(tmp_path):
         data["labels"]["nodeid"] = f"suites/e1_cpu.py::test_e1[{data['key']}]"
         path.write_text(json.dumps(data))
 
-    class FakeXml:
-        family = "xunit2"
-        props: list[tuple[str, str]] = []
-
-        def add_global_property(self, name, value):
-            self.props.append((name, value))
-
-    class FakeConfig:
-        stash = pytest.Stash()
-
-    config = FakeConfig()
-    config.stash[xml_key] = FakeXml()
-    junit.add_cell_suite_properties(config, folder)
-    props = dict(FakeXml.props)
+    recorded: list[tuple[str, str]] = []  # what record_testsuite_property's recorder got
+    junit.add_cell_suite_properties(lambda name, value: recorded.append((name, value)), "xunit2", folder)
+    junit.add_cell_suite_properties(lambda name, value: recorded.append(("xunit1!", value)), "xunit1", folder)
+    assert recorded and not [n for n, _ in recorded if n == "xunit1!"]
+    props = dict(recorded)
     assert props["suites/e1_cpu.py::test_e1[orbslam3-rgbd-tum-cpu0.5]|slam.outcome"] == "failed"
     assert props["suites/e1_cpu.py::test_e1[orbslam3-rgbd-tum-deadline]|slam.frame_loss_pct"] == "3"

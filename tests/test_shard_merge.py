@@ -30,14 +30,7 @@ pytest_plugins = ["pytester"]
 TESTS = Path(__file__).resolve().parent
 
 SYSTEM = '''
-from trivial_system import TrivialPython
-
-
-class Trivial(TrivialPython):
-    name = "trivial"
-
-    def prepare(self, sequence, frames, sensor, cache_dir):
-        return {"first_stamp": frames[0].stamp}
+from trivial_system import TrivialPrepared as Trivial, TrivialPython
 '''
 CELLS = '''
 import pytest
@@ -207,7 +200,7 @@ def split(original: Path, into: Path, n: int = 3) -> tuple[list[Path], list[Path
 
 def test_a_folder_split_by_cell_and_merged_back_gives_the_same_reports(original, tmp_path) -> None:
     merged = tmp_path / "merged"
-    assert merge(original, "--into", merged) == 0
+    assert merge(original, "--into", merged, "--findings", "junit") == 0
     whole = reports(merged)
     # the tables, findings and plots are the session's own, byte for byte (the PNGs too: matplotlib's Agg
     # writes no date, and every point comes from the cells)
@@ -217,7 +210,7 @@ def test_a_folder_split_by_cell_and_merged_back_gives_the_same_reports(original,
     assert {n for n in whole if n.startswith("tables/")} == {n for n in reports(original) if n.startswith("tables/")}
     pieces, files = split(original, tmp_path / "split")
     shutil.rmtree(merged)
-    assert merge(*pieces, "--into", merged, "--junit", *files) == 0
+    assert merge(*pieces, "--into", merged, "--junit", *files, "--findings", "junit") == 0
     again = reports(merged)
     assert sorted(again) == sorted(whole)
     for name in whole:
@@ -237,11 +230,13 @@ def test_three_shards_on_three_hosts_merge_into_one_report(tmp_path, tiny) -> No
         results = tmp_path / f"shard{k}"
         done = session(folder, tiny, results, f"--squeeze-shard={k}/3", f"--junitxml={tmp_path / f'{k}.xml'}",
                        "-o", "junit_family=xunit1", "--squeeze-save=main", f"--squeeze-baselines={tmp_path / 'bl'}",
+                       "--squeeze-findings=junit",  # kept in shard.json: the merge judges them as JUnit testcases
                        host=f"board-{k}")
         assert f"shard {k}/3:" in done.stdout and "Paper findings" not in done.stdout  # judged at the merge
         assert not (results / "findings.md").exists()
         record = json.loads((results / shard.FILE).read_text())
         assert record["host"] == f"board-{k}" and record["save"] == "main" and record["findings_context"]
+        assert record["findings"] == "junit"
         hosts.update({nodeid: f"board-{k}" for nodeid in record["items"]})
         shards.append(results)
     assert len(hosts) == CELL_ITEMS + 1

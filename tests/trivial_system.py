@@ -67,3 +67,13 @@ class TrivialNative(NativeAdapter):
     @classmethod
     def runner(cls, cache_dir):
         return [str(BINARY)]
+
+
+class TrivialPrepared(TrivialPython):
+    """TrivialPython whose ``prepare()`` supplies ``first_stamp`` as a real adapter's would, so pytester
+    sessions can plug it in as ``module:Class`` without any options."""
+
+    name = "trivial"
+
+    def prepare(self, sequence, frames, sensor, cache_dir):
+        return {"first_stamp": frames[0].stamp}

@@ -127,7 +127,7 @@ FINDINGS_FILE = "slamsqueeze/findings"
 
 def failure_reports(nodeid: str, text: str) -> list[Any]:
     """The pytest reports of one failed testcase (setup, call, teardown) for what fails a session as a whole."""
-    from _pytest.reports import TestReport
+    from pytest import TestReport
 
     base = dict(nodeid=nodeid, location=(nodeid.split("::")[0], 0, nodeid), keywords={}, sections=[],
                 duration=0.0, user_properties=[])
@@ -140,7 +140,7 @@ def junit_reports(outcomes: list[Outcome], xunit2: bool = False) -> tuple[list[t
     """(suite properties, pytest reports) of one JUnit testcase per finding: passed (reproduced), failed (not
     reproduced), skipped (not decidable, the reason as the skip message). Under xunit2 a testcase has no
     properties, so they go on the suite, named ``<test id>|slam.*``."""
-    from _pytest.reports import TestReport
+    from pytest import TestReport
 
     suite_props: list[tuple[str, str]] = []
     reports: list[Any] = []

@@ -4,8 +4,11 @@ Every folder's cells, run folders and skips are copied into DIR, each cell
 keeping its host label (``labels.host``); then DIR gets what a session writes
 at its end, from the merged cells: ``results.json``, the tables, the plots, the
 paper's findings (judged here on every cell, with the hosts' contexts
-combined), one JUnit file from the folders' ``junit.xml`` and ``--junit``
-files, and the baseline file set when the shards saved one (or ``--save``).
+combined, as ``--findings`` or the shards' ``--squeeze-findings`` say:
+``report``, ``junit`` or ``off``), ``metrics.json``/``.csv``, one JUnit file
+from the folders' ``junit.xml`` and ``--junit`` files, the baseline file set
+when the shards saved one (or ``--save``), and last ``report.html``
+(reporting/html.py), whose header names the merged folders.
 
 One cell id (``cells/<uid>.json``) in several folders:
 
@@ -83,6 +86,14 @@ class Merged:
     written: list[Path] = field(default_factory=list)
     finding_error: str | None = None
     spread: str = "pm"
+    findings: str = "report"
+
+    @property
+    def findings_failed(self) -> bool:
+        """A finding not reproduced written as a failed JUnit testcase (``--findings junit``)."""
+        from pytest_slamsqueeze.evaluation.findings import NOT_REPRODUCED
+
+        return self.findings == "junit" and any(o.verdict == NOT_REPRODUCED for o in self.outcomes)
 
 
 # -- reading the folders -------------------------------------------------------------------
@@ -312,7 +323,10 @@ def merge_junit(files: list[Path], target: Path, outcomes: list[Any], order: lis
                 folders: dict[str, str], family: str | None = None, finding_error: str | None = None) -> Path:
     """One JUnit file from ``files``: one testsuite with every testcase (each exactly once; the shards'
     findings testcases replaced by ``outcomes``'), the suites' properties (each name and value once),
-    counts and time recomputed from the testcases it holds, the earliest start and every host name."""
+    counts and time recomputed from the testcases it holds, the earliest start and every host name.
+
+    Outside a session there is no public API that writes a testcase as junitxml does, so the findings'
+    are written by junitxml's own ``LogXML`` (the same XML as a session's, byte for byte)."""
     from _pytest.junitxml import LogXML, mangle_test_address
 
     from pytest_slamsqueeze.reporting.findings import failure_reports, junit_reports
@@ -399,7 +413,7 @@ def merge_junit(files: list[Path], target: Path, outcomes: list[Any], order: lis
 # -- the merge --------------------------------------------------------------------------
 def merge(folders: list[Path], into: Path, junit_files: list[Path] | None = None, allow_repeats: bool = False,
           spread: str | None = None, plots_drawn: str = "failed", save: list[str] | None = None,
-          baselines: Path | None = None, junit_family: str | None = None) -> Merged:
+          baselines: Path | None = None, junit_family: str | None = None, findings_mode: str | None = None) -> Merged:
     from pytest_slamsqueeze.evaluation import baseline
     from pytest_slamsqueeze.reporting import findings, report
 
@@ -436,10 +450,13 @@ def merge(folders: list[Path], into: Path, junit_files: list[Path] | None = None
     out.spread = spread or (spreads.pop() if len(spreads) == 1 else "pm")
     out.written = report.write_all(into, out.spread, plots_drawn)
     out.context = merged_context(sources, into)
-    try:
-        out.outcomes = findings.write(into, out.context)
-    except FindingCheckError as exc:
-        out.outcomes, out.finding_error = exc.outcomes, str(exc)
+    modes = {(s.shard or {}).get("findings") for s in sources} - {None}
+    out.findings = findings_mode or (modes.pop() if len(modes) == 1 else "report")
+    if out.findings != "off":
+        try:
+            out.outcomes = findings.write(into, out.context)
+        except FindingCheckError as exc:
+            out.outcomes, out.finding_error = exc.outcomes, str(exc)
     names_saved = list(dict.fromkeys(list(save or []) + [str(s.shard["save"]) for s in sources
                                                           if s.shard and s.shard.get("save")]))
     cells = report.load_cells(into)
@@ -451,15 +468,18 @@ def merge(folders: list[Path], into: Path, junit_files: list[Path] | None = None
         order: list[str] = []
         for src in sources:
             order += [n for n in (src.shard or {}).get("collected") or [] if n not in order]
-        out.junit = merge_junit(inputs, into / JUNIT_FILE, out.outcomes, order, folder_map, junit_family,
-                                out.finding_error)
+        out.junit = merge_junit(inputs, into / JUNIT_FILE, out.outcomes if out.findings == "junit" else [], order,
+                                folder_map, junit_family, out.finding_error)
     (into / "merge.json").write_text(json.dumps({
         "inputs": [{"folder": str(s.folder), "host": s.host, "cells": len(s.cells),
                     "shard": f"{s.shard['shard']}/{s.shard['of']}" if s.shard and "shard" in s.shard else None}
                    for s in sources],
         "junit": [str(p) for p in inputs], "cells": out.cells, "renamed": out.renamed,
-        "duplicates": out.duplicates, "dropped": out.dropped, "warnings": out.warnings,
+        "duplicates": out.duplicates, "dropped": out.dropped, "warnings": out.warnings, "findings": out.findings,
     }, indent=2, sort_keys=True))
+    from pytest_slamsqueeze.reporting import html
+
+    out.written.append(html.write_html(into, out.spread))  # last: its header reads merge.json
     return out
 
 
@@ -494,6 +514,10 @@ def merge_main(argv: list[str]) -> int:
                     help="JUnit files to merge besides each folder's junit.xml")
     ap.add_argument("--junit-family", choices=("xunit1", "xunit2"), default=None,
                     help="the findings testcases' family (default: the files' own)")
+    ap.add_argument("--findings", choices=("report", "junit", "off"), default=None,
+                    help="the paper's findings: report (findings.md/.json), junit (also JUnit testcases; one not "
+                         "reproduced makes the merge exit 1) or off (default: the shards' --squeeze-findings, else "
+                         "report)")
     ap.add_argument("--allow-repeats", action="store_true",
                     help="a cell measured twice on one host: keep the first folder's instead of refusing")
     ap.add_argument("--spread", choices=SPREADS, default=None, help="spread in the tables (default: the shards')")
@@ -506,19 +530,24 @@ def merge_main(argv: list[str]) -> int:
 
     try:
         out = merge(args.results, args.into, args.junit, args.allow_repeats, args.spread, args.plots, args.save,
-                    args.baselines, args.junit_family)
+                    args.baselines, args.junit_family, args.findings)
     except MergeError as exc:
         print(f"slamsqueeze merge: refused: {exc}", file=sys.stderr)
         return 2
     cells = report.load_cells(out.into)
     for table in report.tables(cells):
         print(report.render_text(table, out.spread) + "\n")
-    print(findings.render_text(out.outcomes, out.context) + "\n")
+    if out.findings != "off":
+        print(findings.render_text(out.outcomes, out.context) + "\n")
     for line in out.duplicates + out.dropped + out.warnings:
         print(f"note: {line}")
     if out.finding_error:
         print(f"slamsqueeze merge: findings: {out.finding_error}", file=sys.stderr)
     print(f"merged {len(args.results)} folder(s), {len(out.cells)} cell(s) into {out.into}"
           + (f"; JUnit {out.junit}" if out.junit else "; no JUnit file given or found")
-          + (f"; baseline: {len(out.baselines)} cell file(s)" if out.baselines else ""))
-    return 1 if out.finding_error else 0
+          + (f"; baseline: {len(out.baselines)} cell file(s)" if out.baselines else "")
+          + f"; open {out.into / 'report.html'}")
+    if out.findings_failed:
+        print("slamsqueeze merge: findings not reproduced are failed testcases in the merged JUnit (--findings junit)",
+              file=sys.stderr)
+    return 1 if out.finding_error or out.findings_failed else 0

@@ -62,7 +62,7 @@ def phase_table(cells: list[dict[str, Any]]) -> str | None:
 
 
 def write_all(results_dir: Path, spread: str = "pm", plots_drawn: str = "all") -> list[Path]:
-    """results.json, per experiment table Markdown, CSV and LaTeX, and the plots ``plots_drawn`` names
+    """results.json, metrics.json/.csv, per experiment table Markdown, CSV and LaTeX, and the plots ``plots_drawn`` names
     (see plots.write_all); returns the files written."""
     results_dir = Path(results_dir)
     cells = load_cells(results_dir)
@@ -81,12 +81,15 @@ def write_all(results_dir: Path, spread: str = "pm", plots_drawn: str = "all") -
             path = out / f"{stem}{suffix}"
             path.write_text(render(table, spread))
             written.append(path)
+    from pytest_slamsqueeze.reporting import metrics_file
+
+    written += metrics_file.write(results_dir, cells)  # every figure flat, for tools that read no JUnit properties
     written += plots.write_all(results_dir, cells, plots_drawn)
     return written
 
 
 def report_main(argv: list[str]) -> int:
-    ap = argparse.ArgumentParser(prog="slamsqueeze report", description="Re-render tables and plots from a results folder.")
+    ap = argparse.ArgumentParser(prog="slamsqueeze report", description="Re-render tables, plots, findings and report.html from a results folder.")
     ap.add_argument("results_dir", type=Path)
     ap.add_argument("--spread", choices=SPREADS, default="pm",
                     help="show the spread over repeats: pm = mean±sd, range = min–max (default: pm)")
@@ -108,7 +111,10 @@ def report_main(argv: list[str]) -> int:
 
     outcomes = findings.write(args.results_dir)  # with the host context the session stored
     print(findings.render_text(outcomes, findings.stored_context(args.results_dir)) + "\n")
-    for path in write_all(args.results_dir, args.spread, args.plots) + [args.results_dir / "findings.md",
-                                                            args.results_dir / "findings.json"]:
+    from pytest_slamsqueeze.reporting import html
+
+    written = write_all(args.results_dir, args.spread, args.plots)  # the page embeds these plots
+    for path in written + [args.results_dir / "findings.md", args.results_dir / "findings.json",
+                           html.write_html(args.results_dir, args.spread)]:
         print(f"wrote {path}")
     return 0

@@ -4,6 +4,23 @@ Per-test properties are what Jenkins, GitLab and Azure read (the xunit1 and
 legacy families). xunit2 allows properties only on the suite, so there each
 cell's are written on the suite too, named ``<test id>|slam.*``, from the
 cell files, which also makes them complete under pytest-xdist.
+
+Everything goes through pytest's public routes: per-test properties through
+``item.user_properties``; suite properties through the recorder that the
+``record_testsuite_property`` fixture hands out (the plugin's autouse session
+fixture keeps it, see ``plugin._slamsqueeze_suite_recorder``): host facts are
+recorded when the first test sets up, what is known only at the session's end
+(xunit2's per-cell properties, the findings') in ``pytest_sessionfinish``,
+which the plugin runs first, before junitxml's own ``pytest_sessionfinish``
+writes the file. The testcases a session adds at its end (a finding, a
+baseline cell that compared nothing) are ``pytest.TestReport``s fed to the
+public ``pytest_runtest_logreport`` hook, as pytest-xdist feeds its workers'
+reports, so junitxml, the terminal's counts and the exit status all see them.
+
+One exception: under pytest-xdist the recorder is a no-op on the workers
+(junitxml runs on the controller only: pytest issue 7767) and the controller
+runs no test, so no fixture ever hands it one; there, and only there, the
+plugin uses junitxml's own object in ``config.stash`` (``_xdist_fallback``).
 """
 
 from __future__ import annotations
@@ -11,19 +28,55 @@ from __future__ import annotations
 import os
 import platform
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable, Iterable
 
 import pytest
 
 from pytest_slamsqueeze.evaluation.results import Cell, RunResult
 
+Recorder = Callable[[str, object], None]
+#: the recorder ``record_testsuite_property`` gave this process (set by the plugin's autouse session fixture)
+RECORDER: pytest.StashKey[Recorder] = pytest.StashKey()
 
-def _xml(config: pytest.Config) -> Any:
+
+def xdist_controller(config: pytest.Config) -> bool:
+    return config.pluginmanager.getplugin("dsession") is not None
+
+
+def _xdist_fallback(config: pytest.Config) -> Recorder | None:
+    """Junitxml's own recorder, on the xdist controller only (see the module's docstring)."""
     try:
         from _pytest.junitxml import xml_key
     except ImportError:
         return None
-    return config.stash.get(xml_key, None)
+    xml = config.stash.get(xml_key, None)
+    return getattr(xml, "add_global_property", None)
+
+
+def recorder(config: pytest.Config) -> Recorder | None:
+    """Where suite properties go: the public fixture's recorder; under xdist's controller, the fallback;
+    None where there is no JUnit file or no test was ever set up (then nothing was measured either)."""
+    if config.getoption("xmlpath", None) is None or hasattr(config, "workerinput"):
+        return None
+    found = config.stash.get(RECORDER, None)
+    if found is None and xdist_controller(config):
+        found = _xdist_fallback(config)
+    return found
+
+
+def family(config: pytest.Config) -> str:
+    try:
+        return str(config.getini("junit_family") or "xunit2")
+    except ValueError:  # -p no:junitxml: no such ini value, and no file to write
+        return "xunit2"
+
+
+def junit_path(config: pytest.Config) -> Path | None:
+    """The ``--junitxml`` file, resolved as junitxml resolves it (in the controller; None on a worker)."""
+    xmlpath = config.getoption("xmlpath", None)
+    if not xmlpath or hasattr(config, "workerinput"):
+        return None
+    return Path(os.path.normpath(os.path.abspath(os.path.expanduser(os.path.expandvars(xmlpath)))))
 
 
 def host_facts() -> dict[str, str]:
@@ -38,16 +91,15 @@ def host_facts() -> dict[str, str]:
     }
 
 
-def add_host_facts(config: pytest.Config) -> None:
-    xml = _xml(config)
-    if xml is not None:
+def add_host_facts(record: Recorder | None) -> None:
+    if record is not None:
         for name, value in host_facts().items():
-            xml.add_global_property(name, value)
+            record(name, value)
 
 
-def add_cell_suite_properties(config: pytest.Config, results_dir: Path) -> None:
-    xml = _xml(config)
-    if xml is None or getattr(xml, "family", "xunit1") != "xunit2" or not (results_dir / "cells").is_dir():
+def add_cell_suite_properties(record: Recorder | None, junit_family: str, results_dir: Path) -> None:
+    """Under xunit2, every cell's properties on the suite as ``<test id>|slam.*``, from the cell files."""
+    if record is None or junit_family != "xunit2" or not (results_dir / "cells").is_dir():
         return
     from pytest_slamsqueeze.reporting import report
 
@@ -60,7 +112,7 @@ def add_cell_suite_properties(config: pytest.Config, results_dir: Path) -> None:
         cell = Cell(key=data["key"], system=data["system"], dataset=data["dataset"], column=data["column"],
                     runs=runs, labels=labels)
         for name, value in properties(cell).items():
-            xml.add_global_property(f"{nodeid}|{name}", value)
+            record(f"{nodeid}|{name}", value)
 
 
 def _prop(value: Any) -> str:
@@ -159,33 +211,42 @@ def comparison_properties(cmp: Any, prefix: str | None = None) -> dict[str, str]
     return {k: _prop(v) for k, v in props.items()}
 
 
+def report_testcases(config: pytest.Config, reports: Iterable[Any]) -> bool:
+    """Testcases made at the session's end (``pytest.TestReport``s), through the public
+    ``pytest_runtest_logreport`` hook: junitxml writes them, the terminal counts them. Returns whether
+    any failed (the caller makes the exit status say so: it was decided before ``pytest_sessionfinish``)."""
+    failed = False
+    reports = list(reports)
+    tr = config.pluginmanager.get_plugin("terminalreporter")
+    if tr is not None and reports and config.getoption("verbose", 0) <= 0:
+        tr.ensure_newline()  # their letters on a line of their own, after the tests' [100%]
+        tr.write(f"{reports[0].location[0]} ")
+    for report in reports:
+        config.hook.pytest_runtest_logreport(report=report)
+        failed = failed or report.failed
+    return failed
+
+
 def add_session_failure(config: pytest.Config, nodeid: str, text: str) -> None:
     """A failed testcase for what fails the session as a whole, after its tests: baseline cells whose tests
     were selected yet compared nothing, a finding's check that raised."""
-    xml = _xml(config)
-    if xml is None:
-        return
     from pytest_slamsqueeze.reporting.findings import failure_reports
 
-    for report in failure_reports(nodeid, text):
-        xml.pytest_runtest_logreport(report)
+    report_testcases(config, failure_reports(nodeid, text))
 
 
 FINDINGS_FILE = "slamsqueeze/findings"
 
 
-def add_findings(config: pytest.Config, outcomes: list[Any]) -> None:
-    """One JUnit testcase per paper finding: passed (reproduced), failed (not reproduced), skipped (not
-    decidable here, with the reason). Fed to junitxml's own report handler at session end, in the
-    controller, so it works under xdist and leaves pytest's exit status and counts alone
-    (``reporting.findings.junit_reports``; ``slamsqueeze merge`` writes the same ones)."""
-    xml = _xml(config)
-    if xml is None:
-        return
+def add_findings(config: pytest.Config, outcomes: list[Any]) -> bool:
+    """One testcase per paper finding (``--squeeze-findings junit``): passed (reproduced), failed (not
+    reproduced), skipped (not decidable here, with the reason); in the controller, so it works under xdist
+    (``reporting.findings.junit_reports``; ``slamsqueeze merge`` writes the same ones). Returns whether a
+    finding failed: that fails the session, so the exit status says what the JUnit file says."""
     from pytest_slamsqueeze.reporting.findings import junit_reports
 
-    suite_props, reports = junit_reports(outcomes, getattr(xml, "family", "xunit1") == "xunit2")
-    for name, value in suite_props:
-        xml.add_global_property(name, value)
-    for report in reports:
-        xml.pytest_runtest_logreport(report)
+    suite_props, reports = junit_reports(outcomes, family(config) == "xunit2")
+    record = recorder(config)
+    for name, value in suite_props if record is not None else ():
+        record(name, value)
+    return report_testcases(config, reports)

@@ -159,6 +159,8 @@ PROFILES: dict[str, dict[str, Any]] = {
 
 
 _profile = _one_of(PROFILES)
+FINDINGS = ("report", "junit", "off")
+findings_mode = _one_of(FINDINGS)
 
 
 OPTIONS = [
@@ -224,6 +226,9 @@ OPTIONS = [
     Option("shard", "run shard K of N: a deterministic share of the session's cells, balanced by expected run "
            "time (repeats x frames / rate; every repeat and both A/B sides of a cell in one shard; plain tests in "
            "shard 1); `slamsqueeze merge` joins the shards' results folders", default=None, type=_shard),
+    Option("findings", "the paper's findings at the session's end: report (findings.md/.json and the terminal), junit "
+           "(also one JUnit testcase per finding: a finding not reproduced is a failed testcase and fails the session) "
+           "or off (not judged)", default="report", type=findings_mode),
     Option("cap-startup", "apply the CPU cap from the runner's spawn, so the system's start-up runs under it too "
            "(default: from the system's ready, before its first frame)", default=False, type=_bool, flag=True),
 ]

@@ -118,8 +118,7 @@ def pytest_sessionfinish(session: pytest.Session) -> None:
         failed = s.finish_gate(session.config)  # baseline cells that compared nothing
         s.finish_findings(session.config)  # a finding's check that raised
         s.finish_shard()
-        s.note_junit_file(session.config)  # copied into the results folder once junitxml has written it
-        if (failed or s.finding_errors) and session.exitstatus == pytest.ExitCode.OK:
+        if (failed or s.finding_errors or s.findings_failed) and session.exitstatus == pytest.ExitCode.OK:
             session.exitstatus = pytest.ExitCode.TESTS_FAILED
     else:
         s.send_cells()
@@ -163,6 +162,17 @@ def pytest_pyfunc_call(pyfuncitem: pytest.Function) -> Any:
     return result
 
 
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo[None]) -> Any:
+    """With pytest-html and ``--html``: the test's cell figures and run plots as its entry's extras."""
+    report = yield
+    if getattr(item.config.option, "htmlpath", None):
+        from pytest_slamsqueeze.surface import html_extras
+
+        html_extras.attach(item, report)
+    return report
+
+
 def pytest_terminal_summary(terminalreporter: Any, exitstatus: int, config: pytest.Config) -> None:
     _session(config).terminal_summary(terminalreporter)
 
@@ -175,6 +185,16 @@ def pytest_unconfigure(config: pytest.Config) -> None:
 
 
 # -- fixtures ------------------------------------------------------------------------
+@pytest.fixture(scope="session", autouse=True)
+def _slamsqueeze_suite_recorder(request: pytest.FixtureRequest) -> None:
+    """JUnit suite properties through pytest's public route: ``record_testsuite_property``'s recorder,
+    kept by the session for what is known only at its end (``surface/junit.py``). Asked for only where a
+    JUnit file is written (``-p no:junitxml`` has no such fixture)."""
+    config = request.config
+    if config.getoption("xmlpath", None) and config.pluginmanager.hasplugin("junitxml"):
+        _session(config).suite_recorder(request.getfixturevalue("record_testsuite_property"))
+
+
 @pytest.fixture(scope="session")
 def squeeze_session(request: pytest.FixtureRequest) -> SqueezeSession:
     """The session object: options, results folder, datasets, orchestrator."""

@@ -108,9 +108,10 @@ class SqueezeSession:
         self.compared_cells = 0
         self.gate_failures: list[str] = []
         self.finding_errors: str | None = None
+        self.findings_failed = False  # --squeeze-findings junit: a finding not reproduced (a failed testcase)
         self._ab: dict[str, Any] = {}  # a cell's A/B comparison, from run_cell to run_point
         self.shard_record: dict[str, Any] | None = None  # --squeeze-shard: what this shard ran (shard.json)
-        self.junit_file: Path | None = None
+        self.junit_file: Path | None = junit.junit_path(config)  # resolved now, as junitxml does (the cwd)
         if self.settings["compare"]:
             from pytest_slamsqueeze.evaluation import baseline
 
@@ -515,10 +516,18 @@ class SqueezeSession:
             self.messages += remove_stale(podman_setup.spanning(detect()))
         except (CgroupUnavailable, OSError) as exc:
             self.messages.append(f"no stale-cgroup check: {exc}")
-        junit.add_host_facts(config)
+        if junit.xdist_controller(config):  # it runs no test, so no fixture hands it the recorder
+            junit.add_host_facts(junit.recorder(config))
+
+    def suite_recorder(self, record: junit.Recorder) -> None:
+        """From the plugin's autouse session fixture: ``record_testsuite_property``'s recorder, kept for the
+        suite properties known only at the session's end; the host facts go now."""
+        if self.config.stash.get(junit.RECORDER, None) is None:
+            self.config.stash[junit.RECORDER] = record
+            junit.add_host_facts(junit.recorder(self.config))
 
     def junit_suite_properties(self, config: pytest.Config) -> None:
-        junit.add_cell_suite_properties(config, self.results_dir)
+        junit.add_cell_suite_properties(junit.recorder(config), junit.family(config), self.results_dir)
 
     # -- shards ------------------------------------------------------------------------
     def shard_items(self, config: pytest.Config, items: list[Any]) -> None:
@@ -561,17 +570,14 @@ class SqueezeSession:
                           "host": remote.host_label()}
         ctx = getattr(self, "findings_ctx", None)
         record.update({"findings_context": ctx.to_dict() if ctx is not None else None,
-                       "save": self.settings["save"], "spread": self.settings["spread"]})
+                       "findings": self.settings["findings"], "save": self.settings["save"],
+                       "spread": self.settings["spread"]})
         self.shard_record = record
         self._write_shard(record)
         k, n = self.settings["shard"]
         self.messages.append(f"shard {k}/{n}: {len(record.get('items') or [])} of {len(record.get('collected') or [])} "
                              f"items; the paper's findings are judged on the merged folder: slamsqueeze merge "
                              f"{self.results_dir} ... --into DIR")
-
-    def note_junit_file(self, config: pytest.Config) -> None:
-        xml = junit._xml(config)
-        self.junit_file = Path(xml.logfile) if xml is not None else None
 
     def keep_junit(self) -> None:
         """A copy of the session's JUnit file in its results folder (``junit.xml``), so the folder alone is
@@ -586,12 +592,15 @@ class SqueezeSession:
             shutil.copyfile(self.junit_file, self.results_dir / "junit.xml")
 
     def finish_findings(self, config: pytest.Config) -> None:
-        """The paper's findings on this session's cells: findings.md/.json, and one JUnit testcase each.
+        """The paper's findings on this session's cells (``--squeeze-findings``): ``report`` writes
+        findings.md/.json and prints them, ``junit`` also adds one JUnit testcase each (a finding not
+        reproduced fails the session, so the exit status agrees with the file), ``off`` judges nothing.
         A shard only stores its host's context (``shard.json``): its findings are judged at the merge."""
+        mode = self.settings["findings"]
         if self.settings["shard"] is not None:
             self.findings_ctx = summary.findings_context(self)
             return
-        if not any((self.results_dir / d).is_dir() for d in ("cells", "skips")):
+        if mode == "off" or not any((self.results_dir / d).is_dir() for d in ("cells", "skips")):
             return
         from pytest_slamsqueeze.reporting import findings
 
@@ -605,7 +614,14 @@ class SqueezeSession:
             self.finding_errors = str(exc)
             self.messages.append(f"findings: {exc}")
             junit.add_session_failure(config, "slamsqueeze/findings::error", str(exc))
-        junit.add_findings(config, self.findings)
+        if mode == "junit":
+            self.findings_failed = junit.add_findings(config, self.findings)
+            if self.findings_failed:
+                from pytest_slamsqueeze.evaluation.findings import NOT_REPRODUCED
+
+                failed = [o.id for o in self.findings if o.verdict == NOT_REPRODUCED]
+                self.messages.append(f"findings: {', '.join(failed)} not reproduced: failed JUnit testcases under "
+                                     "--squeeze-findings junit, so the session fails")
 
     def report_header(self) -> list[str]:
         datasets = ", ".join(f"{k}:{p}" for k, p in self.datasets())
