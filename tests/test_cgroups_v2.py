@@ -31,8 +31,17 @@ class FakeV2FS(cg.CgroupFS):
     def __init__(self, root: Path, controllers: str = CONTROLLERS) -> None:
         self.root = root
         self.writes: list[tuple[str, str]] = []  # (path relative to root, text)
+        self.made: list[str] = []  # dirs created through the fs, relative to root
+        self.xattrs: dict[str, dict[str, str]] = {}  # relative dir -> {name: value} (systemd's delegate marks)
+        self.unwritable: set[str] = set()  # relative files another user owns
         root.mkdir(exist_ok=True)
         self._populate(root, controllers)
+
+    def xattr(self, path: str, name: str) -> str | None:
+        return self.xattrs.get(self.rel(path), {}).get(name)
+
+    def writable(self, path: str) -> bool:
+        return self.rel(path) not in self.unwritable
 
     def rel(self, path: str) -> str:
         return os.path.relpath(path, self.root)
@@ -72,6 +81,7 @@ class FakeV2FS(cg.CgroupFS):
     # the kernel's side of the interface
     def mkdir(self, path: str) -> None:
         os.mkdir(path)
+        self.made.append(self.rel(path))
         parent = Path(path).parent
         self._populate(Path(path), " ".join((parent / "cgroup.subtree_control").read_text().split()))
 
@@ -87,9 +97,20 @@ class FakeV2FS(cg.CgroupFS):
         self.writes.append((self.rel(path), text))
         p = Path(path)
         name = p.name
+        if name == "cgroup.procs":  # a process is in exactly one cgroup: moving it takes it out of the old one
+            pid = text.strip()
+            for procs in self.root.rglob("cgroup.procs"):
+                pids = procs.read_text().split()
+                if pid in pids:
+                    procs.write_text("".join(f"{x}\n" for x in pids if x != pid))
+            p.write_text(p.read_text() + pid + "\n")
+            return
         if name == "cgroup.subtree_control":
             available = set((p.parent / "cgroup.controllers").read_text().split())
             enabled = set(p.read_text().split())
+            if p.parent != self.root and (p.parent / "cgroup.procs").read_text().split() and \
+                    any(t.startswith("+") for t in text.split()):
+                raise OSError(errno.EBUSY, "Device or resource busy", path)  # no internal processes
             for tok in text.split():
                 ctl = tok[1:]
                 if ctl not in available:
@@ -169,18 +190,168 @@ def test_nothing_mounted_is_a_clear_error(tmp_path: Path) -> None:
 
 
 def test_base_moves_up_past_a_cgroup_that_holds_processes(fake: FakeV2FS) -> None:
-    scope = fake.root / "user.slice" / "session-1.scope"
-    fake.mkdir(str(fake.root / "user.slice"))
-    fake.mkdir(str(scope))
-    (scope / "cgroup.procs").write_text("4242\n")  # our shell and pytest live here
-    b = cg.detect(str(fake.root), fs=fake, self_cgroup="0::/user.slice/session-1.scope\n")
-    assert b.bases[cg.UNIFIED] == str(fake.root / "user.slice")
+    """No systemd (plain v2 host, a container's own cgroup namespace): the tree is ours from the root."""
+    job = fake.root / "ci" / "job-1"
+    fake.mkdir(str(fake.root / "ci"))
+    fake.mkdir(str(job))
+    (job / "cgroup.procs").write_text("4242\n")  # our shell and pytest live here
+    b = cg.detect(str(fake.root), fs=fake, self_cgroup="0::/ci/job-1\n", systemctl=no_systemctl)
+    assert b.bases[cg.UNIFIED] == str(fake.root / "ci") and b.top == str(fake.root)
     with cg.Session(b, register_atexit=False) as s:
         g = s.group("slam")
-        assert g.dir("cpu").startswith(str(fake.root / "user.slice" / "slamsqueeze" / s.id))
+        assert g.dir("cpu").startswith(str(fake.root / "ci" / "slamsqueeze" / s.id))
         # the controllers were enabled all the way down from the root
-        for d in (fake.root, fake.root / "user.slice", fake.root / "user.slice" / "slamsqueeze"):
+        for d in (fake.root, fake.root / "ci", fake.root / "ci" / "slamsqueeze"):
             assert {"cpu", "memory", "io"} <= set((d / "cgroup.subtree_control").read_text().split())
+    assert (job / "cgroup.procs").read_text() == "4242\n"  # nobody was moved
+
+
+# ---------------------------------------------------------------- systemd hosts: delegation
+
+
+def no_systemctl(unit: str, user: bool) -> str | None:
+    return None
+
+
+def asked(answers: dict[str, str]):
+    """A ``systemctl show -p Delegate`` stand-in answering per unit, recording what it was asked."""
+    calls: list[tuple[str, bool]] = []
+
+    def query(unit: str, user: bool) -> str | None:
+        calls.append((unit, user))
+        return answers.get(unit)
+
+    query.calls = calls  # type: ignore[attr-defined]
+    return query
+
+
+def systemd_unit(fake: FakeV2FS, path: str, *, procs: str = "4242\n", controllers: str = CONTROLLERS,
+                 xattr: dict[str, str] | None = None) -> Path:
+    """What systemd sets up before our process starts: the slices and the unit, controllers enabled down
+    to the unit's parent (as systemd does for the unit's Delegate= or its own accounting), our pid in it.
+    Written straight to the files, so ``fake.writes`` holds only what the plugin wrote."""
+    d = fake.root
+    for part in path.strip("/").split("/"):
+        (d / "cgroup.subtree_control").write_text(controllers + "\n")
+        child = d / part
+        if not child.exists():
+            child.mkdir()
+            fake._populate(child, controllers)
+        d = child
+    (d / "cgroup.procs").write_text(procs)
+    if xattr:
+        fake.xattrs[fake.rel(str(d))] = dict(xattr)
+    return d
+
+
+def subtree_controls(fake: FakeV2FS) -> dict[str, str]:
+    return {fake.rel(str(p.parent)): p.read_text() for p in fake.root.rglob("cgroup.subtree_control")}
+
+
+SCOPE = "system.slice/slamsqueeze-1.scope"
+
+
+@pytest.mark.parametrize("how", ["xattr", "systemctl"])  # systemd 251+ marks the cgroup; older ones only say so
+def test_inside_a_delegated_scope_the_tree_goes_into_the_scope(fake: FakeV2FS, how: str) -> None:
+    scope = systemd_unit(fake, SCOPE, xattr={"trusted.delegate": "1"} if how == "xattr" else None)
+    query = asked({"slamsqueeze-1.scope": "yes"})
+    before = subtree_controls(fake)
+    b = cg.detect(str(fake.root), fs=fake, self_cgroup=f"0::/{SCOPE}\n", systemctl=query)
+    assert query.calls == ([] if how == "xattr" else [("slamsqueeze-1.scope", False)])
+    assert b.bases[cg.UNIFIED] == str(scope) and b.top == str(scope) and b.unit == "slamsqueeze-1.scope"
+    assert b.controllers == frozenset({"cpu", "memory", "io", "pids", "cpuset"}) and not b.missing
+    with cg.Session(b, register_atexit=False) as s:
+        g = s.group("slam")
+        assert g.paths == {cg.UNIFIED: str(scope / "slamsqueeze" / s.id / "slam")}
+        # pytest left the scope's own cgroup for a leaf, so the scope could enable controllers
+        assert (scope / "cgroup.procs").read_text() == ""
+        assert (scope / "slamsqueeze-pytest" / "cgroup.procs").read_text() == "4242\n"
+        assert {"cpu", "memory", "io", "pids"} <= set((scope / "cgroup.subtree_control").read_text().split())
+        caps.CpuCap().apply(g, 0.5)
+        caps.MemoryCap().apply(g, 100)
+        assert caps.CpuCap().read_back(g) == 0.5 and caps.MemoryCap().read_back(g) == 100
+        # nothing above the scope was written or created: systemd's slices are systemd's
+        assert all(p.startswith(SCOPE + "/") for p, _ in fake.writes), fake.writes
+        assert all(p.startswith(SCOPE + "/") for p in fake.made), fake.made
+        after = subtree_controls(fake)
+        assert {k: v for k, v in after.items() if not k.startswith(SCOPE)} == \
+            {k: v for k, v in before.items() if not k.startswith(SCOPE)}
+    assert not (scope / "slamsqueeze").exists()
+    # a second session of the same scope (an xdist worker, now in the leaf) shares the scope's tree
+    b2 = cg.detect(str(fake.root), fs=fake, self_cgroup=f"0::/{SCOPE}/slamsqueeze-pytest\n", systemctl=query)
+    assert b2.top == str(scope)
+    with cg.Session(b2, register_atexit=False) as s2:
+        assert s2.group("slam").dir("cpu").startswith(str(scope / "slamsqueeze"))
+
+
+@pytest.mark.parametrize("unit, path, fix", [
+    ("ci-runner.service", "system.slice/ci-runner.service", "systemctl edit ci-runner.service"),
+    ("session-3.scope", "user.slice/user-0.slice/session-3.scope", "systemd-run --scope -p Delegate=yes"),
+])
+def test_a_systemd_unit_without_delegation_is_refused_and_nothing_is_written(fake: FakeV2FS, unit: str,
+                                                                              path: str, fix: str) -> None:
+    systemd_unit(fake, path)
+    before = subtree_controls(fake)
+    with pytest.raises(cg.CgroupUnavailable) as e:
+        cg.detect(str(fake.root), fs=fake, self_cgroup=f"0::/{path}\n", systemctl=asked({unit: "no"}))
+    msg = str(e.value)
+    assert f"runs in {unit} (/{path}), which is not delegated" in msg, msg
+    assert f"`systemctl show -p Delegate {unit}`: Delegate=no" in msg, msg
+    assert "never enables controllers in systemd's own groups" in msg
+    assert f"{fake.root / os.path.dirname(path)}/cgroup.subtree_control" in msg
+    assert "systemd-run --scope -p Delegate=yes --unit=slamsqueeze-$$ -- .venv/bin/pytest" in msg and fix in msg
+    assert fake.writes == [] and fake.made == [] and subtree_controls(fake) == before
+
+
+def test_a_delegated_manager_above_us_is_not_a_delegation_to_us(fake: FakeV2FS) -> None:
+    """user@UID.service is delegated to the user's systemd; its init.scope (or app.slice) is not ours."""
+    systemd_unit(fake, "user.slice/user-1000.slice/user@1000.service", procs="", xattr={"trusted.delegate": "1"})
+    systemd_unit(fake, "user.slice/user-1000.slice/user@1000.service/init.scope")
+    with pytest.raises(cg.CgroupUnavailable, match=r"runs in init.scope .* not delegated .*systemd-run --user "
+                                                   r"--scope -p Delegate=yes.*user@.service.d/delegate.conf"):
+        cg.detect(str(fake.root), fs=fake, systemctl=no_systemctl,
+                  self_cgroup="0::/user.slice/user-1000.slice/user@1000.service/init.scope\n")
+    assert fake.writes == []
+
+
+def test_a_slice_is_never_ours(fake: FakeV2FS) -> None:
+    systemd_unit(fake, "machine.slice")
+    with pytest.raises(cg.CgroupUnavailable, match="a slice, not in a unit of its own"):
+        cg.detect(str(fake.root), fs=fake, self_cgroup="0::/machine.slice\n", systemctl=no_systemctl)
+
+
+def test_a_user_scope_without_io_says_which_controller_and_the_drop_in(fake: FakeV2FS) -> None:
+    """systemd-run --user --scope -p Delegate=yes: the user manager passes on only what user@.service got."""
+    path = "user.slice/user-1000.slice/user@1000.service/app.slice/run-r1.scope"
+    scope = systemd_unit(fake, path, controllers="cpu memory pids", xattr={"user.delegate": "1"})
+    b = cg.detect(str(fake.root), fs=fake, self_cgroup=f"0::/{path}\n", systemctl=no_systemctl)
+    assert b.controllers == frozenset({"cpu", "memory", "pids"})
+    assert "'io' is not delegated to run-r1.scope" in b.missing["io"]
+    assert "(" + str(scope / "cgroup.controllers") + ": cpu memory pids)" in b.missing["io"]
+    assert "user@.service.d/delegate.conf" in b.missing["io"] and "Delegate=cpu cpuset io memory pids" in b.missing["io"]
+    with cg.Session(b, register_atexit=False) as s:
+        g = s.group("slam")
+        caps.CpuCap().apply(g, 1)  # what is delegated works
+        with pytest.raises(caps.CapUnavailable, match=r"disk cap unavailable: .*'io' is not delegated to run-r1.scope"):
+            caps.DiskIOCap("/data", device="254:0").apply(g, caps.IORate(10))
+        assert all(p.startswith(path + "/") for p, _ in fake.writes)
+
+
+def test_a_delegated_scope_we_cannot_write_names_the_file(fake: FakeV2FS) -> None:
+    scope = systemd_unit(fake, SCOPE, xattr={"trusted.delegate": "1"})
+    fake.unwritable.add(fake.rel(str(scope / "cgroup.subtree_control")))
+    with pytest.raises(cg.CgroupUnavailable) as e:
+        cg.detect(str(fake.root), fs=fake, self_cgroup=f"0::/{SCOPE}\n", systemctl=no_systemctl)
+    assert f"{scope / 'cgroup.subtree_control'} is not writable by uid {os.geteuid()}" in str(e.value)
+    assert "xattr trusted.delegate=1" in str(e.value)
+
+
+def test_controllers_are_never_enabled_above_the_delegated_unit(fake: FakeV2FS) -> None:
+    scope = systemd_unit(fake, SCOPE, xattr={"trusted.delegate": "1"})
+    b = cg.detect(str(fake.root), fs=fake, self_cgroup=f"0::/{SCOPE}\n", systemctl=no_systemctl)
+    with pytest.raises(cg.CgroupUnavailable, match="refusing to enable controllers in .*system.slice: it is above"):
+        b.enable_controllers(str(scope.parent))
+    assert fake.writes == []
 
 
 def test_session_layout_and_subtree_control(backend: cg.Backend, fake: FakeV2FS) -> None:
@@ -447,3 +618,43 @@ def test_stale_session_in_fake_tree_is_removed(backend: cg.Backend, fake: FakeV2
         assert not (fake.root / "slamsqueeze" / sid).exists()
         assert (fake.root / "slamsqueeze" / live.id / "slam").exists()
     stale.close()  # idempotent after someone else removed it
+
+
+def test_cleanup_from_an_undelegated_shell_still_removes_a_dead_sessions_tree(fake: FakeV2FS, monkeypatch,
+                                                                              capsys) -> None:
+    """kill -9 of pytest in a delegated scope: the scope lives on while leftovers run in our groups; root's
+    `slamsqueeze cleanup` from a plain ssh session (refused for sessions of its own) must still reach them."""
+    scope = systemd_unit(fake, SCOPE, xattr={"trusted.delegate": "1"})
+    b = cg.detect(str(fake.root), fs=fake, self_cgroup=f"0::/{SCOPE}\n", systemctl=no_systemctl)
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
+                          capture_output=True, text=True, check=True)
+    stale = cg.Session(b, session_id=f"s{dead.stdout.strip()}-1", register_atexit=False)
+    stale.group("slam")
+    systemd_unit(fake, "user.slice/user-0.slice/session-3.scope")
+    shell = "0::/user.slice/user-0.slice/session-3.scope\n"
+    with pytest.raises(cg.CgroupUnavailable, match="not delegated"):
+        cg.detect(str(fake.root), fs=fake, self_cgroup=shell, systemctl=no_systemctl)
+    from pytest_slamsqueeze.constraints.cgroups import sessions
+
+    monkeypatch.setattr(sessions, "detect", lambda root: cg.detect(root, fs=fake, self_cgroup=shell,
+                                                                 systemctl=no_systemctl))
+    monkeypatch.setattr(sessions, "stale_reader", lambda root: cg.stale_reader(root, fs=fake))
+    assert cg.cleanup_main(["--root", str(fake.root)]) == 0
+    assert f"removed stale session {stale.id}" in capsys.readouterr().out
+    assert not (scope / "slamsqueeze").exists()
+    assert (scope / "slamsqueeze-pytest").exists()  # the scope's own leaf is systemd's to remove with the scope
+
+
+def test_kill_all_thaws_a_frozen_group(group: cg.Group, fake: FakeV2FS) -> None:
+    """v2 kills through the freezer, but the emptied group would stay frozen (seen on a real 6.1 kernel)."""
+    Path(group.file("cgroup", "cgroup.procs")).write_text("999999999\n")
+    group.freeze()
+
+    def kernel_kill(path: str, text: str) -> None:
+        FakeV2FS.write(fake, path, text)
+        if path.endswith("cgroup.kill"):
+            Path(path).with_name("cgroup.procs").write_text("")
+
+    fake.write = kernel_kill  # type: ignore[method-assign]
+    group.kill_all()
+    assert not group.frozen() and fake.last_write("cgroup.freeze") == "0"

@@ -20,6 +20,7 @@ from pytest_slamsqueeze.constraints.cgroups.backends import (
     V1Backend,
     V2Backend,
     detect,
+    stale_reader,
 )
 from pytest_slamsqueeze.constraints.cgroups.fs import (
     CgroupError,
@@ -48,5 +49,5 @@ __all__ = [
     "DEFAULT_ROOT", "UNIFIED", "V1_UNLIMITED", "Backend", "CgroupError", "CgroupFS", "CgroupUnavailable", "Group", "IoBytes", "OomCounts",
     "SamplingFS", "Session", "Throttling", "V1Backend", "V1Group", "V2Backend", "V2Group", "cleanup_main", "detect",
     "kill_tree", "parse_blkio_service_bytes", "parse_flat_keyed", "parse_io_stat", "proc_starttime",
-    "remove_stale", "session_id_for", "session_owner_alive", "stale_sessions",
+    "remove_stale", "session_id_for", "session_owner_alive", "stale_reader", "stale_sessions",
 ]

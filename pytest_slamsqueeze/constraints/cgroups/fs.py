@@ -69,6 +69,17 @@ class CgroupFS:
         except FileNotFoundError:
             return []
 
+    def xattr(self, path: str, name: str) -> str | None:
+        """An extended attribute of a cgroup dir (systemd marks delegated units with
+        ``trusted.delegate``/``user.delegate`` = 1, systemd 251+); None when absent or unreadable."""
+        try:
+            return os.getxattr(path, name).decode(errors="replace")
+        except (OSError, AttributeError):
+            return None
+
+    def writable(self, path: str) -> bool:
+        return os.access(path, os.W_OK)
+
 
 class SamplingFS(CgroupFS):
     """Reads through file descriptors kept open: a telemetry sample is a few ``pread`` calls.
@@ -210,7 +221,9 @@ def kill_tree(fs: CgroupFS, dirs: list[str], timeout: float = 5.0, label: str = 
     the stale trees of dead sessions: v2's ``cgroup.kill`` kills a subtree in
     the kernel; on v1 the freezer is used first so nothing can fork while the
     loop runs, and every frozen cgroup below is thawed afterwards, because a
-    frozen v1 task does not die until thawed (a paused workload).
+    frozen v1 task does not die until thawed (a paused workload). On v2 the
+    kill goes through a frozen group, but the group would stay frozen (empty,
+    ``cgroup.freeze`` 1) and freeze whatever joins it next: it is thawed too.
     """
     if not pids_below(fs, dirs):
         return []
@@ -239,9 +252,12 @@ def kill_tree(fs: CgroupFS, dirs: list[str], timeout: float = 5.0, label: str = 
         for top in dirs:
             for d in walk_dirs(fs, top):
                 state = os.path.join(d, "freezer.state")
+                freeze = os.path.join(d, "cgroup.freeze")  # v2: a killed group would stay frozen, empty
                 try:
                     if fs.exists(state) and fs.read(state).strip() != "THAWED":
                         fs.write(state, "THAWED")
+                    if fs.exists(freeze) and fs.read(freeze).strip() == "1":
+                        fs.write(freeze, "0")
                 except OSError:
                     pass
         if not left:

@@ -22,6 +22,7 @@ from pytest_slamsqueeze.core.procs import stat_fields
 from pytest_slamsqueeze.constraints.cgroups.backends import (
     V2Backend,
     detect,
+    stale_reader,
 )
 from pytest_slamsqueeze.constraints.cgroups.fs import (
     CgroupError,
@@ -39,7 +40,6 @@ from pytest_slamsqueeze.constraints.cgroups.tree import (
     NAME_RE,
     SESSION_RE,
     TREE,
-    UNIFIED,
     V1_CONTROLLERS,
     V2_CONTROLLERS,
 )
@@ -131,12 +131,17 @@ class Session:
             atexit.register(self.close)
 
     def _enable_path(self, base: str) -> None:
-        """Enable controllers from the v2 root down to ``base``, where our tree hangs."""
+        """Enable controllers from the backend's ``top`` (the v2 root, or the delegated
+        systemd unit) down to ``base``, where our tree hangs; nothing above ``top``."""
         assert isinstance(self.backend, V2Backend)
-        root = self.backend.mounts[UNIFIED]
-        chain = [base]
-        while os.path.normpath(chain[-1]) != os.path.normpath(root):
+        top = self.backend.top
+        if not self.backend.owns(base):
+            raise CgroupUnavailable(f"our cgroup tree would go under {base}, outside {top}, "
+                                    "the highest cgroup delegated to this process")
+        chain = [os.path.normpath(base)]
+        while chain[-1] != top:
             chain.append(os.path.dirname(chain[-1]))
+        self.backend.vacate_top()
         for d in reversed(chain):
             self.backend.enable_controllers(d)
 
@@ -296,10 +301,13 @@ def cleanup_main(argv: list[str] | None = None) -> int:
     ap.add_argument("--list", action="store_true", help="only list stale sessions, change nothing")
     args = ap.parse_args(argv)
     try:
-        backend = detect(args.root)
+        backend: Backend = detect(args.root)
     except CgroupUnavailable as e:
-        print(f"slamsqueeze cleanup: {e}", file=sys.stderr)
-        return 2
+        reader = stale_reader(args.root)  # v2 under systemd, not in a delegated unit: stale trees can still go
+        if reader is None:
+            print(f"slamsqueeze cleanup: {e}", file=sys.stderr)
+            return 2
+        backend = reader
     if args.list:
         stale = stale_sessions(backend)
         for sid, dirs in sorted(stale.items()):
