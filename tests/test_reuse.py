@@ -65,3 +65,33 @@ def test_slam_runner_reuses_the_cell_of_the_same_setting(pytester, monkeypatch, 
     result.assert_outcomes(passed=2)
     experiments = sorted(json.loads(p.read_text())["labels"]["experiment"] for p in (results / "cells").glob("*.json"))
     assert experiments == ["E1", "E2", "E2-reference"]  # E1 measured once, reused by E2
+
+
+def test_two_tests_measuring_one_cell_id_differently_keep_both_cells(pytester, monkeypatch, tiny) -> None:
+    """The same system, column and experiment in two tests with other repeats: the second measurement is a
+    result too, so it gets a file of its own instead of replacing the first's (and the session says so)."""
+    pytester.makepyfile(still=ADAPTER)
+    monkeypatch.setenv("PYTHONPATH", str(pytester.path))
+    pytester.makepyfile(test_twice=textwrap.dedent('''
+        import pytest
+
+        @pytest.mark.slam(system="still:Still")
+        @pytest.mark.squeeze(columns=[{"label": "deadline"}], experiment="E1")
+        def test_once(slam_run):
+            assert len(slam_run.runs) == 2
+
+        @pytest.mark.slam(system="still:Still")
+        @pytest.mark.squeeze(columns=[{"label": "deadline"}], experiment="E1", repeats=1)
+        def test_again(slam_run):
+            assert len(slam_run.runs) == 1
+    '''))
+    results = pytester.path / "results"
+    result = pytester.runpytest_subprocess("--squeeze-dataset", f"synthetic:{tiny}", "--squeeze-repeats", "2",
+                                           "--squeeze-results", str(results), "--squeeze-cache",
+                                           str(pytester.path / "cache"), "-p", "no:cacheprovider")
+    result.assert_outcomes(passed=2)
+    cells = sorted((results / "cells").glob("*.json"))
+    runs = sorted(len(json.loads(p.read_text())["run_results"]) for p in cells)
+    assert runs == [1, 2], [p.name for p in cells]
+    assert any(p.name.endswith("~2.json") for p in cells)
+    result.stdout.fnmatch_lines(["*was measured by two tests with different settings*both kept*"])

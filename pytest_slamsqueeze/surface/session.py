@@ -378,7 +378,22 @@ class SqueezeSession:
         folder.mkdir(parents=True, exist_ok=True)
         data = cell.to_dict()
         data["run_results"] = [r.to_dict() for r in cell.runs]
-        (folder / f"{cell.uid}.json").write_text(json.dumps(data, indent=2, sort_keys=True))
+        path = folder / f"{cell.uid}.json"
+        try:
+            earlier = json.loads(path.read_text()).get("labels", {}).get("nodeid")
+        except (OSError, ValueError):
+            earlier = None
+        if earlier is not None and earlier != cell.labels.get("nodeid"):
+            # another test measured a cell of the same id with other settings (the same settings reuse it,
+            # measured_cell): both measurements are results, so the second gets a file of its own
+            n = 2
+            while (folder / f"{cell.uid}~{n}.json").exists():
+                n += 1
+            path = folder / f"{cell.uid}~{n}.json"
+            self.messages.append(f"cell {cell.key} was measured by two tests with different settings ({earlier} "
+                                 f"and {cell.labels.get('nodeid')}): both kept, the second as cells/{path.name}; "
+                                 "give one an experiment= or a column label of its own")
+        path.write_text(json.dumps(data, indent=2, sort_keys=True))
 
     def measured_cell(self, point: MatrixPoint) -> Cell | None:
         """The cell of the same setting measured earlier in this session (by any xdist worker), with the
