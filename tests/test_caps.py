@@ -91,25 +91,26 @@ def require_binding(cap: float, cores: float, share: float) -> None:
     cap), so a cap that binds throttles the group in (nearly) every period. Fewer
     than 90 % of periods throttled has two causes, which the cores used tell apart:
 
-    - the group used at least ~90 % of the cap's cores: it got its quota and was
-      still not throttled, so the quota is not what holds it. A cap that does
-      nothing (not written, written to another group, not enforced) looks just
-      so: the spinners take what the host gives and are never throttled. That is
-      a failure, never "host too busy".
-    - it got less than its quota: other work on the host took the CPU, and the
-      figure measures the neighbours, not the cap. That says nothing either way:
-      a skip tagged ``cgroups``, so a user's busy host skips with the honest
-      reason while CI, which requires cgroups (SLAMSQUEEZE_REQUIRE), fails it.
+    - the group used more than the cap (by over 5 %): the quota is not what holds
+      it. A cap that does nothing (not written, written to another group, not
+      enforced) looks just so: the spinners take what the host gives, far above
+      0.5 cores, and are never throttled. That is a failure, never "host too busy".
+    - it used no more than the cap: other work on the host took the CPU in some
+      periods (a starved period is not throttled, so a working cap can read
+      0.49 cores with half its periods throttled), and the figure measures the
+      neighbours, not the cap. That says nothing either way: a skip tagged
+      ``cgroups``, so a user's busy host skips with the honest reason while CI,
+      which requires cgroups (SLAMSQUEEZE_REQUIRE), fails it.
     """
     if share >= 0.9:
         return
     figures = (f"{cores:.3f} cores with only {share:.0%} of periods throttled "
                f"(load average {os.getloadavg()[0]:.2f})")
-    if cores >= 0.9 * cap:
+    if cores > 1.05 * cap:
         pytest.fail(f"the {cap}-core cap does not limit the group: {figures}; a binding cap throttles "
-                    "(nearly) every period")
-    capability.skip("cgroups", f"host too busy for a {cap}-core cap to bind: the group got less than its "
-                    f"quota, {figures}")
+                    "(nearly) every period and holds the group at the cap")
+    capability.skip("cgroups", f"host too busy for a {cap}-core cap to bind: the group got no more than its "
+                    f"quota in some periods, {figures}")
 
 
 @pytest.fixture
