@@ -174,6 +174,8 @@ def main() -> None:
     args = ap.parse_args()
     if shutil.which("git") is None:
         sys.exit("git is needed")
+    if args.work is not None:
+        Path(args.work).mkdir(parents=True, exist_ok=True)
     work = Path(tempfile.mkdtemp(prefix="bench-build-fetch-", dir=args.work))
     jobs = ["--jobs", str(args.jobs)] if args.jobs else []
     try:
