@@ -15,6 +15,16 @@ from pathlib import Path
 from typing import Any, Callable
 
 
+def read_json(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """A JSON object from a file, or ``{}`` where the file is missing, half-written or not an object: for
+    readers of results folders, where a file another process has not written (yet) means "nothing"."""
+    try:
+        data = json.loads(Path(path).read_text())
+    except (OSError, ValueError):
+        return {}
+    return data if isinstance(data, dict) else {}
+
+
 def write_text_atomic(path: str | os.PathLike[str], text: str) -> Path:
     path = Path(path)
     tmp = path.with_name(path.name + ".part")

@@ -26,12 +26,12 @@ page of its folder split and merged back differ only in their header.
 from __future__ import annotations
 
 import base64
-import json
 from datetime import datetime, timezone
 from html import escape
 from pathlib import Path
 from typing import Any, Iterable
 
+from pytest_slamsqueeze.core.files import read_json
 from pytest_slamsqueeze.evaluation.results import SPREADS
 from pytest_slamsqueeze.reporting.tables import CROSS, SPREAD_TEXT, Table, entry, load_cells, not_quiet, tables
 
@@ -78,13 +78,6 @@ SCRIPT = """
 
 
 # -- reading the folder ------------------------------------------------------------------------
-def _read_json(path: Path) -> Any:
-    try:
-        return json.loads(path.read_text())
-    except (OSError, ValueError):
-        return None
-
-
 def stored_spread(results_dir: Path) -> str:
     """The spread the folder's Markdown tables were written with (``tables.SPREAD_TEXT``), else ``pm``."""
     for path in sorted((Path(results_dir) / "tables").glob("*.md")):
@@ -195,16 +188,16 @@ def _values(cells: list[dict[str, Any]], get: Any) -> str:
 
 
 def header(results_dir: Path, cells: list[dict[str, Any]], spread: str) -> str:
-    merge = _read_json(results_dir / "merge.json")
-    if isinstance(merge, dict):
+    merge = read_json(results_dir / "merge.json")
+    if merge:
         inputs = merge.get("inputs") or []
         kind = (f"merge of {len(inputs)} results folder(s): "
                 + "; ".join(f"{Path(str(i.get('folder'))).name} (host {i.get('host')}, {i.get('cells')} cell(s)"
                             + (f", shard {i['shard']}" if i.get("shard") else "") + ")" for i in inputs))
     else:
-        shard = _read_json(results_dir / "shard.json")
-        kind = ("shard " + f"{shard.get('shard')}/{shard.get('of')} of a session" if isinstance(shard, dict)
-                and "shard" in shard else "session")
+        shard = read_json(results_dir / "shard.json")
+        kind = ("shard " + f"{shard.get('shard')}/{shard.get('of')} of a session" if "shard" in shard
+                else "session")
 
     def fp_env(c: dict[str, Any]) -> str | None:
         env = ((c.get("labels") or {}).get("fingerprint") or {}).get("environment") or {}
@@ -239,9 +232,7 @@ def header(results_dir: Path, cells: list[dict[str, Any]], spread: str) -> str:
     ]
     dl = "".join(f"<dt>{escape(k)}</dt><dd>{escape(v)}</dd>" for k, v in facts)
     dl += f"<dt>at a glance</dt><dd>{glance(results_dir, cells)}</dd>"
-    notes = []
-    if isinstance(merge, dict):
-        notes = [str(n) for key in ("duplicates", "dropped", "warnings") for n in merge.get(key) or []]
+    notes = [str(n) for key in ("duplicates", "dropped", "warnings") for n in merge.get(key) or []]
     return (f"<header><h1>slamsqueeze report</h1><dl class=\"facts\">{dl}</dl>"
             + (f"<p>Merge notes:</p>{_ul(escape(n) for n in notes)}" if notes else "") + "</header>")
 
@@ -254,13 +245,13 @@ def glance(results_dir: Path, cells: list[dict[str, Any]]) -> str:
     warned = sum(bool(r.get("warnings")) for r in runs)
     verdicts = [v.get("verdict") for c in cells for label in ("ab", "comparison")
                 for v in ((c.get("labels") or {}).get(label) or {}).get("verdicts") or []]
-    findings = _read_json(results_dir / "findings.json")
+    findings = read_json(results_dir / "findings.json")
     parts = [f'<a href="#failures">{failed} failed and {invalid} invalid run(s)</a>',
              f'<a href="#warnings">{warned} run(s) with a warning</a>']
     if verdicts:
         parts.append(f'<a href="#comparisons">{len(verdicts)} comparison(s), '
                      f'{verdicts.count("regressed")} regressed</a>')
-    if isinstance(findings, dict) and findings.get("summary"):
+    if findings.get("summary"):
         parts.append(f'<a href="#findings">findings: {escape(str(findings["summary"]))}</a>')
     parts.append('<a href="#plots">plots</a>')
     return "; ".join(parts)
@@ -370,8 +361,8 @@ def comparisons_section(cells: list[dict[str, Any]]) -> str:
 
 
 def findings_section(results_dir: Path) -> str:
-    data = _read_json(results_dir / "findings.json")
-    if not isinstance(data, dict):
+    data = read_json(results_dir / "findings.json")
+    if not data:
         return ("<section id=\"findings\"><h2>Paper findings</h2><p>No findings.json in this folder.</p>"
                 "</section>")
     parts = ["<section id=\"findings\"><h2>Paper findings</h2>", f"<p>{escape(str(data.get('summary', '')))}</p>"]
@@ -428,8 +419,8 @@ def warnings_section(results_dir: Path, cells: list[dict[str, Any]]) -> str:
                 labels = run.get("labels") or {}
                 rows.append(([escape(str(cell.get("uid") or cell["key"])), escape(f"r{labels.get('repeat') or k}"),
                               escape(str(w))], "warn"))
-    data = _read_json(results_dir / "findings.json")
-    caveat = data.get("caveat") if isinstance(data, dict) else None
+    data = read_json(results_dir / "findings.json")
+    caveat = data.get("caveat")
     parts = ["<section id=\"warnings\"><h2>Host warnings</h2>"]
     if caveat:
         parts.append(f"<p class=\"warn\">{escape(str(caveat))}</p>")
@@ -441,8 +432,8 @@ def warnings_section(results_dir: Path, cells: list[dict[str, Any]]) -> str:
 def skips_section(results_dir: Path) -> str:
     rows = []
     for path in sorted((results_dir / "skips").glob("*.json")):
-        data = _read_json(path)
-        if isinstance(data, dict):
+        data = read_json(path)
+        if data:
             rows.append(([escape(str(data.get(k, ""))) for k in ("experiment", "system", "sensor", "column", "reason")],
                          ""))
     if not rows:

@@ -47,6 +47,7 @@ from decimal import Decimal, InvalidOperation
 from pathlib import Path
 from typing import Any
 
+from pytest_slamsqueeze.core.files import read_json
 from pytest_slamsqueeze.evaluation.findings import Context, FindingCheckError
 from pytest_slamsqueeze.evaluation.results import SPREADS
 from pytest_slamsqueeze.reporting import PLOTS
@@ -97,23 +98,16 @@ class Merged:
 
 
 # -- reading the folders -------------------------------------------------------------------
-def _read_json(path: Path) -> Any:
-    try:
-        return json.loads(path.read_text())
-    except (OSError, ValueError):
-        return None
-
-
 def _load(folder: Path, index: int) -> Source:
     if not folder.is_dir():
         raise MergeError(f"{folder}: no such folder")
     if not any((folder / d).exists() for d in ("cells", "skips", SHARD_FILE)):
         raise MergeError(f"{folder} has no cells/, skips/ or {SHARD_FILE} (not a session results folder)")
-    shard = _read_json(folder / SHARD_FILE)
-    src = Source(folder=folder, index=index, host="", shard=shard if isinstance(shard, dict) else None)
+    shard = read_json(folder / SHARD_FILE)
+    src = Source(folder=folder, index=index, host="", shard=shard or None)
     for path in sorted((folder / "cells").glob("*.json")):
-        cell = _read_json(path)
-        if isinstance(cell, dict) and "key" in cell:
+        cell = read_json(path)
+        if "key" in cell:
             src.cells.append((path.stem, cell))
     hosts = sorted({str((c.get("labels") or {}).get("host") or "") for _, c in src.cells} - {""})
     src.host = (src.shard or {}).get("host") or (hosts[0] if len(hosts) == 1 else folder.name)
@@ -271,7 +265,7 @@ def merged_context(sources: list[Source], into: Path) -> Context:
     for src in sources:
         data = (src.shard or {}).get("findings_context")
         if data is None:
-            data = (_read_json(src.folder / "findings.json") or {}).get("context")
+            data = read_json(src.folder / "findings.json").get("context")
         if isinstance(data, dict):
             contexts.append(Context.from_dict(data))
     ctx = Context()
@@ -286,8 +280,8 @@ def merged_context(sources: list[Source], into: Path) -> Context:
         ctx.gpu_systems = tuple(dict.fromkeys(s for c in contexts for s in c.gpu_systems))
     skips: dict[str, list[str]] = {}
     for path in sorted((into / "skips").glob("*.json")):
-        data = _read_json(path)
-        if not isinstance(data, dict):
+        data = read_json(path)
+        if not data:
             continue
         reason = str(data.get("reason", ""))
         skips.setdefault(data.get("experiment", ""), []).append(

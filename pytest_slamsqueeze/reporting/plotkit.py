@@ -8,7 +8,6 @@ copied folder. Optional files an older or interrupted run lacks read as empty.
 from __future__ import annotations
 
 import csv
-import json
 import math
 import warnings
 from dataclasses import dataclass, field
@@ -17,6 +16,8 @@ from typing import Any
 
 import numpy as np
 from matplotlib.figure import Figure
+
+from pytest_slamsqueeze.core.files import read_json
 
 
 GAP_FRAMES = 2.5  # an estimate is not drawn across more than this many frame intervals without a pose
@@ -54,14 +55,6 @@ class RunFolder:
 
     def spec(self) -> dict[str, Any]:
         return read_json(self.path / "spec.json")
-
-
-def read_json(path: Path) -> dict[str, Any]:
-    try:
-        data = json.loads(path.read_text())
-    except (OSError, ValueError):
-        return {}
-    return data if isinstance(data, dict) else {}
 
 
 def _float(text: str | None) -> float:

@@ -29,8 +29,9 @@ from typing import Any, Callable
 
 from pytest_slamsqueeze.reporting import PLOTS
 from pytest_slamsqueeze.reporting.experiment_plot import plot_experiment, run_points
+from pytest_slamsqueeze.core.files import read_json
 from pytest_slamsqueeze.reporting.plotkit import (GAP_FRAMES, RunFolder, counter_rate, frame_interval, pose_gaps,
-                                                  read_json, read_telemetry, split_at_gaps, stem, with_breaks)
+                                                  read_telemetry, split_at_gaps, stem, with_breaks)
 from pytest_slamsqueeze.reporting.timeline_plot import caps_steps, plot_timeline
 from pytest_slamsqueeze.reporting.trajectory_plot import plot_trajectory, trajectory_data
 

@@ -17,7 +17,6 @@ per-phase statistics in ``run.phases``, and how a failed run failed in
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
 import time
 from dataclasses import dataclass
@@ -25,7 +24,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 from pytest_slamsqueeze.core import capkinds
-from pytest_slamsqueeze.core.files import write_json_atomic
+from pytest_slamsqueeze.core.files import read_json, write_json_atomic
 from pytest_slamsqueeze.core.folders import claim_run_folder
 from pytest_slamsqueeze.evaluation import metrics
 from pytest_slamsqueeze.constraints import pagecache
@@ -250,7 +249,7 @@ class Orchestrator:
             if warning:
                 result.warnings.append(warning)
             try:
-                verify.gpu_after_run(env, _read_json(out / "status.json"), result, out)
+                verify.gpu_after_run(env, read_json(out / "status.json"), result, out)
             except CapNotApplied as exc:
                 if result.valid:
                     result.valid, result.invalid_reason = False, f"cap did not take: {exc}"
@@ -363,7 +362,7 @@ class Orchestrator:
         result.dropped = len(ev.dropped)
         result.handoff_p50_ms, result.handoff_p99_ms = handoff_jitter_ms(ev)
         result.frame_loss_pct = metrics.frame_loss_pct(result.selected - result.delivered, result.selected)
-        status = _read_json(out / "status.json")
+        status = read_json(out / "status.json")
         result.system_info = status.get("info") or {}
         traj_path = out / "trajectory.txt"
         est = read_tum(traj_path) if traj_path.is_file() else Trajectory.empty()
@@ -427,10 +426,3 @@ def evict_from_page_cache(frames: list[FrameRef]) -> int:
     stayed resident.
     """
     return pagecache.evict(path for frame in frames for path in frame.paths.values())
-
-
-def _read_json(path: Path) -> dict[str, Any]:
-    try:
-        return json.loads(path.read_text())
-    except (OSError, ValueError):
-        return {}
