@@ -352,3 +352,10 @@ class Cell:
             "handoff_p99_ms": self.handoff_p99_ms, "spread": {a: self.stats(a) for a in SPREAD_METRICS},
             "entry": self.entry(), "failures": self.failures, "runs": [r.run_id for r in self.runs],
         })
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> "Cell":
+        """A cell from its file (``cells/<uid>.json``: ``to_dict`` plus ``run_results``)."""
+        return cls(key=data["key"], system=data["system"], dataset=data["dataset"], column=data["column"],
+                   runs=[RunResult.from_dict(r) for r in data.get("run_results") or []],
+                   labels=data.get("labels") or {})

@@ -20,7 +20,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from pytest_slamsqueeze.evaluation.results import Cell, RunResult
+from pytest_slamsqueeze.evaluation.results import Cell
 
 FORMAT = "slamsqueeze-metrics"
 VERSION = 1
@@ -60,12 +60,6 @@ COLUMNS: dict[str, str] = {
 }
 
 
-def _cell(data: dict[str, Any]) -> Cell:
-    runs = [RunResult.from_dict(r) for r in data.get("run_results") or []]
-    return Cell(key=data["key"], system=data["system"], dataset=data["dataset"], column=data["column"], runs=runs,
-                labels=data.get("labels") or {})
-
-
 def _mean(values: list[Any]) -> float | None:
     values = [v for v in values if isinstance(v, (int, float))]
     return sum(values) / len(values) if values else None
@@ -77,7 +71,7 @@ def rows(cells: list[dict[str, Any]]) -> list[dict[str, Any]]:
 
     out: list[dict[str, Any]] = []
     for data in cells:
-        cell = _cell(data)
+        cell = Cell.from_dict(data)
         labels = cell.labels
         comparison = labels.get("ab") or labels.get("comparison") or {}
         common = {"cell": data.get("uid") or cell.uid, "test": labels.get("nodeid"),

@@ -32,7 +32,7 @@ from typing import Any, Callable, Iterable
 
 import pytest
 
-from pytest_slamsqueeze.evaluation.results import Cell, RunResult
+from pytest_slamsqueeze.evaluation.results import Cell
 
 Recorder = Callable[[str, object], None]
 #: the recorder ``record_testsuite_property`` gave this process (set by the plugin's autouse session fixture)
@@ -108,10 +108,7 @@ def add_cell_suite_properties(record: Recorder | None, junit_family: str, result
         nodeid = labels.get("nodeid")
         if not nodeid or str(labels.get("experiment", "")).endswith(("-search", "-reference")):
             continue
-        runs = [RunResult.from_dict(r) for r in data.get("run_results", [])]
-        cell = Cell(key=data["key"], system=data["system"], dataset=data["dataset"], column=data["column"],
-                    runs=runs, labels=labels)
-        for name, value in properties(cell).items():
+        for name, value in properties(Cell.from_dict(data)).items():
             record(f"{nodeid}|{name}", value)
 
 
@@ -233,9 +230,6 @@ def add_session_failure(config: pytest.Config, nodeid: str, text: str) -> None:
     from pytest_slamsqueeze.reporting.findings import failure_reports
 
     report_testcases(config, failure_reports(nodeid, text))
-
-
-FINDINGS_FILE = "slamsqueeze/findings"
 
 
 def add_findings(config: pytest.Config, outcomes: list[Any]) -> bool:

@@ -31,7 +31,7 @@ from pytest_slamsqueeze.surface.progress import LiveProgress
 from pytest_slamsqueeze.surface.executors import Executors, host_lock
 from pytest_slamsqueeze.surface.matrix import MatrixPoint
 from pytest_slamsqueeze.run.orchestrator import RunContext
-from pytest_slamsqueeze.evaluation.results import Cell, RunResult
+from pytest_slamsqueeze.evaluation.results import Cell
 from pytest_slamsqueeze.constraints.scenario import Scenario
 from pytest_slamsqueeze.core.spec import DatasetSpec, DeadlineSpec, RunSpec, SystemSpec
 
@@ -410,11 +410,10 @@ class SqueezeSession:
                     or labels.get("policy") != self.setting(point, "policy")
                     or len(cell.get("run_results") or []) != repeats):
                 continue
-            runs = [RunResult.from_dict(r) for r in cell["run_results"]]
-            if not all(r.valid for r in runs):
+            found = Cell.from_dict(cell)
+            if not all(r.valid for r in found.runs):
                 continue
-            return Cell(key=cell["key"], system=cell["system"], dataset=cell["dataset"], column=cell["column"],
-                        runs=runs, labels=labels)
+            return found
         return None
 
     def _write_skip(self, point: MatrixPoint, reason: str) -> None:
