@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import textwrap
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -37,10 +38,20 @@ def tiny(tmp_path_factory) -> Path:
     return render(tmp_path_factory.mktemp("synth") / "seq", frames=8, width=96, height=64, seed=5)
 
 
-def test_slam_runner_reuses_the_cell_of_the_same_setting(pytester, monkeypatch, tiny) -> None:
+def _session(pytester, monkeypatch, tiny: Path, tests: str) -> tuple[Any, Path]:
+    """A 2-repeat session of ``tests`` on the Still adapter: (its result, its results folder)."""
     pytester.makepyfile(still=ADAPTER)
     monkeypatch.setenv("PYTHONPATH", str(pytester.path))
-    pytester.makepyfile(test_two=textwrap.dedent('''
+    pytester.makepyfile(test_session=textwrap.dedent(tests))
+    results = pytester.path / "results"
+    result = pytester.runpytest_subprocess("--squeeze-dataset", f"synthetic:{tiny}", "--squeeze-repeats", "2",
+                                           "--squeeze-results", str(results), "--squeeze-cache",
+                                           str(pytester.path / "cache"), "-p", "no:cacheprovider")
+    return result, results
+
+
+def test_slam_runner_reuses_the_cell_of_the_same_setting(pytester, monkeypatch, tiny) -> None:
+    result, results = _session(pytester, monkeypatch, tiny, '''
         import pytest
 
         @pytest.mark.slam(system="still:Still")
@@ -57,11 +68,7 @@ def test_slam_runner_reuses_the_cell_of_the_same_setting(pytester, monkeypatch, 
             assert other.labels["experiment"] == "E2-reference" and len(other.runs) == 1  # other repeats: measured
             cell = slam_runner(point=squeeze_point, record=True, labels={"e2_reference": same.uid})
             assert cell.labels["e2_reference"] == same.uid
-    '''))
-    results = pytester.path / "results"
-    result = pytester.runpytest_subprocess("--squeeze-dataset", f"synthetic:{tiny}", "--squeeze-repeats", "2",
-                                           "--squeeze-results", str(results), "--squeeze-cache",
-                                           str(pytester.path / "cache"), "-p", "no:cacheprovider")
+    ''')
     result.assert_outcomes(passed=2)
     experiments = sorted(json.loads(p.read_text())["labels"]["experiment"] for p in (results / "cells").glob("*.json"))
     assert experiments == ["E1", "E2", "E2-reference"]  # E1 measured once, reused by E2
@@ -70,9 +77,7 @@ def test_slam_runner_reuses_the_cell_of_the_same_setting(pytester, monkeypatch, 
 def test_two_tests_measuring_one_cell_id_differently_keep_both_cells(pytester, monkeypatch, tiny) -> None:
     """The same system, column and experiment in two tests with other repeats: the second measurement is a
     result too, so it gets a file of its own instead of replacing the first's (and the session says so)."""
-    pytester.makepyfile(still=ADAPTER)
-    monkeypatch.setenv("PYTHONPATH", str(pytester.path))
-    pytester.makepyfile(test_twice=textwrap.dedent('''
+    result, results = _session(pytester, monkeypatch, tiny, '''
         import pytest
 
         @pytest.mark.slam(system="still:Still")
@@ -84,11 +89,7 @@ def test_two_tests_measuring_one_cell_id_differently_keep_both_cells(pytester, m
         @pytest.mark.squeeze(columns=[{"label": "deadline"}], experiment="E1", repeats=1)
         def test_again(slam_run):
             assert len(slam_run.runs) == 1
-    '''))
-    results = pytester.path / "results"
-    result = pytester.runpytest_subprocess("--squeeze-dataset", f"synthetic:{tiny}", "--squeeze-repeats", "2",
-                                           "--squeeze-results", str(results), "--squeeze-cache",
-                                           str(pytester.path / "cache"), "-p", "no:cacheprovider")
+    ''')
     result.assert_outcomes(passed=2)
     cells = sorted((results / "cells").glob("*.json"))
     runs = sorted(len(json.loads(p.read_text())["run_results"]) for p in cells)

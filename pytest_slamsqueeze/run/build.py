@@ -271,7 +271,7 @@ def _hash_entry(h: "hashlib._Hash", root: Path, rel: str) -> None:
     if path.is_symlink():
         h.update(b"link " + os.readlink(path).encode() + b"\0")
     elif path.is_file():
-        h.update(hashlib.sha256(path.read_bytes()).digest())
+        h.update(bytes.fromhex(sha256_file(path)))
     else:
         h.update(b"gone\0")
 
