@@ -1,7 +1,7 @@
 """The saved-baseline gate replayed over real sessions of the same code: its false verdicts before and after
 the between-session term.
 
-    python benchmarks/bench_baseline_replay.py RESULTS... [--variant a] [--tolerance loss=5,ate=0.01,spe=0.02]
+    python benchmarks/bench_baseline_replay.py RESULTS... [--variant a] [--tolerance T (default: the plugin's)]
 
 Each RESULTS is one session's results folder (``cells/*.json``), given oldest first. Every session from
 the second on is compared, cell by cell, with a baseline that holds the sessions before it, saved in order
@@ -106,7 +106,7 @@ def main() -> int:
     ap.add_argument("results", nargs="+", type=Path)
     ap.add_argument("--variant", default=None, help="read this side of interleaved sessions (a)")
     ap.add_argument("--other", default=None, help="also compare this side of interleaved sessions, unsaved (b)")
-    ap.add_argument("--tolerance", default="loss=5,ate=0.01,spe=0.02")
+    ap.add_argument("--tolerance", default=gate.DEFAULT_TOLERANCE)
     ap.add_argument("--alpha", type=float, default=0.05, help="the family-wise level (--squeeze-alpha)")
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args()

@@ -1,7 +1,7 @@
 """The gate's false alarms and power, measured: A/A and planted A/B sessions, with their verdicts counted.
 
     python benchmarks/bench_gate.py --mode ab --pairs 5 --out /tmp/gate      # interleaved A/A
-    python benchmarks/bench_gate.py --mode baseline --pairs 5 --out /tmp/gate  # save, then compare
+    python benchmarks/bench_gate.py --mode baseline --saves 3 --pairs 5 --out /tmp/gate  # 3 saves, 5 compares
     python benchmarks/bench_gate.py --mode ab --burn-ms 30 --pairs 5 --out /tmp/gate  # planted regression
 
 Each pair runs E1's deadline and binding cells of both ORB-SLAM3 rows on the
@@ -11,6 +11,11 @@ embedded sequence (``-k "not no-deadline and not cpu4" --squeeze-frames 200
 ``--burn-ms`` on side B (0: the same code on both sides). ``--drift`` starts
 a stress-ng CPU worker half-way through each compared session. It prints
 and writes (``OUT/summary.json``) per pair the count of cells per verdict.
+
+``--mode baseline`` saves ``--saves`` sessions (3: the fewest the stored
+baseline decides with, since it needs the history's session-to-session
+spread) into one baselines folder, as a user saving main after each run,
+and then compares ``--pairs`` sessions of the same code with it, unsaved.
 """
 
 from __future__ import annotations
@@ -67,10 +72,12 @@ def _verdicts(results: Path, label: str) -> dict[str, object]:
     return _count([c for c in cells if c])
 
 
-def rejudge(results: Path, tolerance: str = "loss=5,ate=0.01,spe=0.02", alpha: float = 0.05) -> dict[str, object]:
-    """An interleaved session's verdicts again, with this checkout's comparison, from its cell files."""
+def rejudge(results: Path, tolerance: str | None = None, alpha: float = 0.05) -> dict[str, object]:
+    """An interleaved session's verdicts again, with this checkout's comparison (and, by default, its
+    default tolerance), from its cell files."""
     from pytest_slamsqueeze.evaluation import gate, verdict
 
+    tolerance = gate.DEFAULT_TOLERANCE if tolerance is None else tolerance
     cells = {json.loads(p.read_text())["uid"]: json.loads(p.read_text()) for p in (results / "cells").glob("*.json")}
     pairs = [(cells[c["labels"]["reference"]], c) for c in cells.values() if c.get("labels", {}).get("ab")]
     tol = gate.parse_tolerance(tolerance)
@@ -83,6 +90,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--mode", choices=("ab", "baseline"), default="ab")
     ap.add_argument("--pairs", type=int, default=1)
+    ap.add_argument("--saves", type=int, default=3, help="--mode baseline: sessions saved before the compares")
     ap.add_argument("--burn-ms", type=float, default=0.0)
     ap.add_argument("--drift", action="store_true", help="stress-ng --cpu 1 from half-way through each compared session")
     ap.add_argument("--drift-after", type=float, default=300.0, help="seconds into the session for --drift")
@@ -100,6 +108,15 @@ def main() -> None:
     args.out.mkdir(parents=True, exist_ok=True)
     drift = args.drift_after if args.drift else None
     summary = []
+    base = [*extra, f"--squeeze-baselines={args.out / 'baselines'}"]
+    if args.mode == "baseline":
+        if args.burn_ms:
+            print("note: --burn-ms applies to A/B mode only", file=sys.stderr)
+        for k in range(1, args.saves + 1):
+            started = time.monotonic()
+            code = _pytest([*base, f"--squeeze-results={args.out / f'save{k}'}", "--squeeze-save=main"],
+                           args.out / f"save{k}.log", None)
+            print(json.dumps({"save": k, "exit": code, "wall_s": round(time.monotonic() - started, 1)}), flush=True)
     for k in range(1, args.pairs + 1):
         pair = args.out / f"pair{k}"
         started = time.monotonic()
@@ -108,11 +125,6 @@ def main() -> None:
                             f"--squeeze-variant=b:option.burn_ms={args.burn_ms:g}"], args.out / f"pair{k}-ab.log", drift)
             got = _verdicts(pair / "ab", "ab")
         else:
-            base = [*extra, f"--squeeze-baselines={pair / 'baselines'}"]
-            _pytest([*base, f"--squeeze-results={pair / 'save'}", "--squeeze-save=main"],
-                    args.out / f"pair{k}-save.log", None)
-            if args.burn_ms:
-                print("note: --burn-ms applies to A/B mode only", file=sys.stderr)
             code = _pytest([*base, f"--squeeze-results={pair / 'compare'}", "--squeeze-compare=main"],
                            args.out / f"pair{k}-compare.log", drift)
             got = _verdicts(pair / "compare", "comparison")

@@ -26,12 +26,12 @@ FP = {"identity": {"dataset": "d1", "groundtruth": "g1", "system": "orbslam3", "
 
 
 def run(k: int, loss: float, ate: float | None = 0.012, ok: bool = True, mem: float = 400.0,
-        valid: bool = True) -> RunResult:
+        valid: bool = True, cpu_s: float | None = None, delivered: int = 0) -> RunResult:
     return RunResult(run_id=f"r{k}", system="orbslam3", sensor="stereo", dataset="synthetic:x",
                      outcome="succeeded" if ok else "failed", failure=None if ok else "map reset",
                      frame_loss_pct=loss, ate_m=ate if ok else None, spe_m=0.02 if ok else None, poses=480 if ok else 0,
-                     valid=valid, telemetry={"slam": {"mem_peak_mb": mem, "cpu_mean_cores": 0.9}},
-                     labels={"repeat": k})
+                     valid=valid, telemetry={"slam": {"mem_peak_mb": mem, "cpu_mean_cores": 0.9, "cpu_s": cpu_s}},
+                     labels={"repeat": k}, delivered=delivered)
 
 
 def cell(runs: list[RunResult], fp: dict | None = None, key: str = "orbslam3-stereo-synthetic-deadline",
@@ -332,6 +332,37 @@ def test_a_merge_that_doubles_memory_is_caught() -> None:
     assert cmp.regressions == ["memory"] and not baseline.compare(now, base, {"loss": 5}).regressed
 
 
+def test_a_frame_that_costs_more_is_a_regression_where_the_cap_saturates_the_loss() -> None:
+    """The planted 30 ms a frame at 0.5 cores (stop 20's series, ORB-SLAM3 stereo, 5 repeats a side):
+    loss moved 84 -> 87 %, significant but inside its 5 points, so nothing regressed; each frame the
+    system still took cost 163 -> 205 ms of CPU. These are that cell's runs (CPU s, frames delivered)."""
+    a = [run(k, 100 - d / 2, cpu_s=c, delivered=d).to_dict()
+         for k, (c, d) in enumerate(((5.3, 30), (5.1, 34), (5.1, 30), (5.4, 32), (5.1, 34)), 1)]
+    b = [run(k, 100 - d / 2, cpu_s=c, delivered=d).to_dict()
+         for k, (c, d) in enumerate(((5.3, 26), (5.2, 26), (5.2, 25), (5.3, 26), (5.2, 26)), 1)]
+    tol = gate.parse_tolerance(gate.DEFAULT_TOLERANCE)
+    level = vd.bonferroni(0.05, 8 * gate.comparisons_per_cell(tol))  # E1's 8 gated cells
+    cmp = gate.compare_sides(gate.Comparison("stereo-cpu0.5", mode="ab"), a, b, tol, level)
+    loss = next(v for v in cmp.verdicts if v.metric == "loss")
+    assert loss.verdict == vd.INCONCLUSIVE and 2 < loss.effect < 5
+    assert cmp.regressions == ["cpu_frame"]
+    same = gate.compare_sides(gate.Comparison("stereo-cpu0.5", mode="ab"), a, a, tol, level)
+    assert not same.regressed
+
+
+def test_a_baseline_saved_before_a_frame_s_cost_was_kept_compares_the_rest() -> None:
+    """Its records have no cpu_ms_per_frame: that is not 'undefined before, defined now' (an
+    improvement), just not kept, so the metric is left out, said so, and the others are judged."""
+    now = cell([run(k, 20, cpu_s=5.0, delivered=100) for k in (1, 2, 3)])
+    base = settled(three(20, 21, 19))
+    for rec in [base, *base["history"]]:
+        for r in rec["runs"]:
+            r.pop("cpu_ms_per_frame")
+    cmp = baseline.compare(now, base, gate.parse_tolerance(gate.DEFAULT_TOLERANCE))
+    assert "cpu_frame" not in [v.metric for v in cmp.verdicts] and "loss" in [v.metric for v in cmp.verdicts]
+    assert any("cpu_frame" in ln and "saved before it was recorded" in ln for ln in cmp.lines)
+
+
 def test_tolerances_are_practical_sizes_and_spread_is_refused_with_the_reason() -> None:
     assert gate.parse_tolerance("loss=5,ate%=20,ate<0.05,memory%=10,startup=1") == {
         "loss": 5, "ate%": 20, "ate<": 0.05, "memory%": 10, "startup": 1}
@@ -366,4 +397,5 @@ def test_the_default_tolerance_is_parsed_like_a_given_one(pytester) -> None:
     from pytest_slamsqueeze.surface import options
 
     config = pytester.parseconfig()
-    assert options.resolve(config)["tolerance"] == {"loss": 5.0, "ate": 0.01, "spe": 0.02}
+    assert options.resolve(config)["tolerance"] == {"loss": 5.0, "ate": 0.01, "spe": 0.02, "cpu_frame": 1.0,
+                                                    "cpu_frame%": 10.0}

@@ -114,7 +114,7 @@ def parse_thresholds(spec: Mapping[str, Any] | str) -> list[Threshold]:
     """``{"loss": 10, "ate": 0.05, "poses": 100, "success": 1}`` (or ``"loss=10,ate=0.05"``) into thresholds.
 
     Every gate metric may be named (``gate.METRICS``: loss, ate, spe, rpe, poses, coverage, memory, cpu,
-    cpu_peak, handoff, startup); a metric worse when higher gets a ceiling, the others a floor."""
+    cpu_peak, cpu_frame, handoff, startup); a metric worse when higher gets a ceiling, the others a floor."""
     if isinstance(spec, str):
         pairs: dict[str, Any] = {}
         for part in filter(None, (p.strip() for p in spec.split(","))):

@@ -37,10 +37,14 @@ METRICS = (
     ("memory", "mem_peak_mb", "MB", True, EVERY),
     ("cpu", "cpu_mean_cores", " cores", True, EVERY),
     ("cpu_peak", "cpu_peak_cores", " cores", True, EVERY),
+    ("cpu_frame", "cpu_ms_per_frame", "ms", True, EVERY),
     ("handoff", "handoff_p99_ms", "ms", True, EVERY),
     ("startup", "startup_s", "s", True, EVERY),
 )
 KEYS = tuple(m[0] for m in METRICS)
+#: ``--squeeze-tolerance``'s default: 5 points of loss, 1 cm of ATE, 2 cm of SPE, and a frame's CPU cost
+#: 10 % (at least 1 ms) over A's, the regression that loss cannot see in a saturated cell
+DEFAULT_TOLERANCE = "loss=5,ate=0.01,spe=0.02,cpu_frame=1,cpu_frame%=10"
 SUCCESS = "success"
 RECORD_FIELDS = ("outcome", "valid", *(m[1] for m in METRICS))
 
@@ -57,7 +61,19 @@ def run_record(run: dict[str, Any]) -> dict[str, Any]:
     rec["mem_peak_mb"] = tel.get("memory_peak_kernel_mb") or slam.get("mem_peak_mb")
     rec["cpu_mean_cores"] = slam.get("cpu_mean_cores")
     rec["cpu_peak_cores"] = slam.get("cpu_peak_cores_1s")
+    rec["cpu_ms_per_frame"] = cpu_ms_per_frame(slam.get("cpu_s"), run.get("delivered"))
     return rec
+
+
+def cpu_ms_per_frame(cpu_s: float | None, delivered: int | None) -> float | None:
+    """The system's CPU time over the run per frame handed to it: what a frame costs.
+
+    Loss cannot see a cost once a cap saturates the system: at 0.5 cores ORB-SLAM3 drops 84-88 % of the
+    frames, and 30 ms more CPU a frame moves that by 2-3 points, inside any practical loss tolerance,
+    while each frame it still takes costs 20-25 % more (measured: 150-170 ms -> 200-210 ms a frame, the
+    same cell). The group's CPU seconds (first to last telemetry sample) include the runner's image
+    loading inside the caps, alike on both sides."""
+    return 1e3 * cpu_s / delivered if cpu_s and delivered else None
 
 
 def side_values(records: list[dict[str, Any]], field_name: str, which: str) -> list[float | None]:
@@ -184,6 +200,7 @@ def compare_sides(cmp: Comparison, a: list[dict[str, Any]], b: list[dict[str, An
     sides ran in one session (interleaved A/B), where there is no such term. ``busy``: why the stored side's
     host and today's were not alike (a side with the quiet-host mark, another CPU speed): the metrics then
     decide nothing."""
+    unsaved = {attr for _, attr, *_ in METRICS if a and all(_unsaved(r, attr) for r in a)}
     a = [run_record(r) for r in a]
     b = [run_record(r) for r in b]
     saved = [[run_record(r) for r in runs] for runs in sessions] if sessions is not None else None
@@ -196,6 +213,9 @@ def compare_sides(cmp: Comparison, a: list[dict[str, Any]], b: list[dict[str, An
                      + (f" (needs {v.needs} repeats a side)" if v.needs and v.needs <= vd.MAX_REPEATS_SAID else "")
                      + (f": {v.reason}" if v.reason else ""))
     for key, attr, unit, higher_worse, which in gated(tolerance):
+        if attr in unsaved:
+            cmp.lines.append(f"  {key:<10} not compared: {cmp.sides[0]} was saved before it was recorded")
+            continue
         va, vb = side_values(a, attr, which), side_values(b, attr, which)
         mean_a = spread_stats(va)["mean"]
         if key in tolerance or f"{key}%" in tolerance:
@@ -219,6 +239,12 @@ def compare_sides(cmp: Comparison, a: list[dict[str, Any]], b: list[dict[str, An
                              f"{v.interval_text()} beyond it  "
                              f"{v.verdict.upper() if v.regressed else v.verdict}")
     return cmp
+
+
+def _unsaved(run: dict[str, Any], attr: str) -> bool:
+    """A stored record (``run_record``'s flat form) saved before ``attr`` was a field: the metric is not
+    undefined there, just not kept, so B's value is no improvement over it."""
+    return "telemetry" not in run and "mem_peak_mb" in run and attr not in run
 
 
 def _mean(values: list[float | None], unit: str) -> str:

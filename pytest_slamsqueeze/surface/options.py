@@ -19,6 +19,7 @@ import pytest
 
 from pytest_slamsqueeze.core.spec import POLICIES
 from pytest_slamsqueeze.datasets import KINDS as DATASET_KINDS, DatasetError, parse_dataset_arg
+from pytest_slamsqueeze.evaluation import gate
 from pytest_slamsqueeze.reporting import PLOTS
 
 EMBEDDED = "embedded"
@@ -131,9 +132,7 @@ def _spread(s: str) -> str:
 
 def _tolerances(s: str) -> dict[str, float]:
     """``loss=5,ate=0.01,ate%=20,ate<0.05``: see evaluation/gate.py."""
-    from pytest_slamsqueeze.evaluation.gate import parse_tolerance
-
-    return parse_tolerance(s)
+    return gate.parse_tolerance(s)
 
 
 def _alpha(s: str) -> float:
@@ -194,9 +193,9 @@ OPTIONS = [
     Option("baselines", "folder of stored baselines (default: .slamsqueeze/baselines under the rootdir)",
            default=None),
     Option("tolerance", "the practical size of a change for --squeeze-compare, per metric (loss, ate, spe, rpe, "
-           "poses, coverage, memory, cpu, cpu_peak, handoff, startup): absolute ate=0.01, relative ate%=20, "
+           "poses, coverage, memory, cpu, cpu_peak, cpu_frame, handoff, startup): absolute ate=0.01, relative ate%=20, "
            "ceiling ate<0.05 / floor coverage>90; a regression must be beyond it and beyond the repeats' noise",
-           default="loss=5,ate=0.01,spe=0.02", type=_tolerances),
+           default=gate.DEFAULT_TOLERANCE, type=_tolerances),
     Option("variant", "interleaved A/B: NAME[:python=PATH,system=module:Class,option.K=JSON,env.K=V], given "
            "twice (the reference A, then the candidate B); each cell runs both alternately and B is gated "
            "against A", default=[], multiple=True),
