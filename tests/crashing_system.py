@@ -67,9 +67,10 @@ class FaultSystem(SystemAdapter):
     """A tiny system that needs no SLAM build: it reports the ground truth as its poses and fails on request.
 
     Options (from ``prepare``, which reads ``$FAULT_SYSTEM`` as JSON, or set in the spec):
-    ``fault`` one of segfault, sigkill, oom, hang, exception, exit, lost, no-save, hang-at-start,
+    ``fault`` one of segfault, abort, sigkill, oom, hang, exception, exit, lost, no-save, hang-at-start,
     spawn-and-hang (a child process that hangs too); ``at`` the frame it happens at; ``work_ms``
     CPU work per frame; ``start_work_ms`` CPU work in ``start``; ``allocate_mb`` for oom.
+    ``native/examples/fault_system.cpp`` is its C++ twin (the faults tests/test_fault_table.py injects).
     """
 
     name = "faults"
@@ -113,6 +114,8 @@ class FaultSystem(SystemAdapter):
     def _inject(self, fault):
         if fault == "segfault":
             os.kill(os.getpid(), signal.SIGSEGV)
+        elif fault == "abort":
+            os.abort()
         elif fault == "sigkill":
             os.kill(os.getpid(), signal.SIGKILL)
         elif fault == "oom":

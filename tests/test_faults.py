@@ -4,7 +4,11 @@ A tiny system made for faults (``crashing_system.FaultSystem``: ground truth as
 its poses, a fault on request) runs through the real orchestrator, runner,
 cgroups and telemetry on a small fake TUM folder, so these need no SLAM build
 and take a second or two each. The ``session`` fixture checks after each test
-that no process is left in any group: the next test starts clean.
+that no process is left in any group: the next test starts clean. The system's
+own faults (a segfault, an abort, a hang, a hang with a child, an exception,
+an OOM kill, a corrupt image, a full disk) are rows of ``test_fault_table``,
+which runs each through the Python and the C++ runner, on the host and in a
+container, with these helpers.
 """
 
 from __future__ import annotations
@@ -41,11 +45,13 @@ def tum(tmp_path):
 
 
 def spec_for(out: Path, tum: Path, *, fault=None, at=10, caps=None, timeout=60.0, deadline=False, workloads=(),
-             **options) -> RunSpec:
+             runner=(), **options) -> RunSpec:
+    """FaultSystem's run of ``tum``; with ``runner``, its C++ twin's (native/examples/fault_system.cpp)."""
     opts = dict(options, fault=fault, at=at)
     opts.update(FaultSystem().prepare(open_dataset("tum", tum), [], "rgbd", out.parent / "cache"))
     return RunSpec(
-        run_id=out.name, system=SystemSpec("faults", "rgbd", adapter="crashing_system:FaultSystem", options=opts),
+        run_id=out.name, system=SystemSpec("faults", "rgbd", adapter="" if runner else "crashing_system:FaultSystem",
+                                           options=opts, runner=list(runner)),
         dataset=DatasetSpec("tum", str(tum), count=FRAMES), deadline=DeadlineSpec(enabled=deadline, rate_hz=30.0),
         out_dir=str(out), phases=[Phase(caps=caps or {}, workloads=list(workloads))], timeout_s=timeout,
         env={"PYTHONPATH": TESTS},
@@ -86,53 +92,12 @@ def test_clean_run_succeeds_with_every_file(session, tum, tmp_path):
     assert "host" in r.telemetry and r.telemetry["host"]["window_s"] > 0
 
 
-def test_segfault(session, tum, tmp_path):
-    r = execute(session, spec_for(tmp_path / "segv", tum, fault="segfault"), tum)
-    assert r.failure == "killed by SIGSEGV after 11 delivered frames"
-    kept(tmp_path / "segv", 10)
-
-
 def test_sigkill_of_the_runner_is_not_called_oom(session, tum, tmp_path):
     """Before: any SIGKILL under a memory cap read as "out of memory" although the kernel counted none."""
     r = execute(session, spec_for(tmp_path / "kill", tum, fault="sigkill", caps={"memory_mb": 500}), tum)
     assert r.failure == ("killed by SIGKILL after 11 delivered frames (not an OOM kill: the kernel counted none "
                          "under the 500 MB cap)")
     kept(tmp_path / "kill", 10)
-
-
-def test_oom(session, tum, tmp_path):
-    r = execute(session, spec_for(tmp_path / "oom", tum, fault="oom", allocate_mb=400, caps={"memory_mb": 150}), tum)
-    assert r.failure == "out of memory (cap 150 MB)"
-    kept(tmp_path / "oom", 10)
-
-
-def test_hang_times_out(session, tum, tmp_path):
-    r = execute(session, spec_for(tmp_path / "hang", tum, fault="hang", at=0, timeout=15.0), tum, stall_s=None)
-    assert r.failure == "timeout after 15 s"
-    kept(tmp_path / "hang", 0)
-
-
-def test_hang_is_caught_by_the_stall_guard_long_before_the_timeout(session, tum, tmp_path):
-    started = time.monotonic()
-    r = execute(session, spec_for(tmp_path / "stall", tum, fault="spawn-and-hang", timeout=120.0), tum, stall_s=1.0)
-    assert r.failure == "stalled: no frame progress for 1 s (after frame 10)"
-    assert time.monotonic() - started < 30
-    kept(tmp_path / "stall", 10)  # the hung child went with the runner's group
-
-
-def test_adapter_exception(session, tum, tmp_path):
-    r = execute(session, spec_for(tmp_path / "exc", tum, fault="exception"), tum)
-    assert r.failure == "exit code 3 after 11 delivered frames: RuntimeError: injected fault at frame 10"
-    kept(tmp_path / "exc", 10)
-
-
-def test_corrupt_image(session, tum, tmp_path):
-    bad = sorted((tum / "rgb").iterdir())[5]
-    bad.write_bytes(b"\x89PNG\r\n\x1a\n this is not an image")
-    r = execute(session, spec_for(tmp_path / "img", tum), tum)
-    assert r.outcome == "failed" and r.failure.startswith("exit code 3 after 6 delivered frames: "), r.failure
-    assert bad.name in r.failure
-    kept(tmp_path / "img", 5)
 
 
 def test_truncated_dataset_index_names_file_and_line(tum):
@@ -150,22 +115,6 @@ def test_missing_ground_truth_keeps_frame_loss_and_poses(session, tum, tmp_path)
     r = execute(session, spec_for(tmp_path / "nogt", tum), tum)
     assert r.outcome == "succeeded" and r.poses == FRAMES and r.ate_m is None
     assert r.metric_note.startswith("no ground truth"), r.metric_note
-
-
-def test_disk_full(session, tum, tmp_path):
-    small = tmp_path / "small"
-    small.mkdir()
-    if subprocess.run(["mount", "-t", "tmpfs", "-o", "size=96k", "tmpfs", str(small)], capture_output=True).returncode:
-        pytest.skip("cannot mount a tmpfs here")
-    try:
-        spec = spec_for(small / "full", tum, work_ms=1)
-        (small / "ballast").write_bytes(b"\0" * (60 * 1024))  # the spec fits, the run's files do not
-        r = execute(session, spec, tum)
-        assert r.outcome == "failed"
-        assert "No space left on device" in (r.failure or "") + " ".join(r.warnings), (r.failure, r.warnings)
-        assert not runners_of(small / "full")
-    finally:
-        subprocess.run(["umount", "-l", str(small)], capture_output=True)
 
 
 def test_workload_death_invalidates_the_run_naming_it(session, tum, tmp_path):

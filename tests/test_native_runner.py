@@ -51,14 +51,19 @@ def _why_not_buildable() -> str | None:
     return None
 
 
-def build_trivial() -> Path:
-    """The C++ trivial system (``make -C native runners``), or a skip saying what building it lacks."""
+def build_native(target: str) -> None:
+    """``make -C native TARGET`` (native/Makefile), or a skip saying what building it lacks."""
     reason = _why_not_buildable()
     if reason:
         capability.skip("cxx", reason)
-    proc = subprocess.run(["make", "-C", str(trivial_system.NATIVE), f"-j{os.cpu_count() or 1}", "runners"],
-                          capture_output=True, text=True)  # two programs: 27 s in parallel, 60 s one by one
+    proc = subprocess.run(["make", "-C", str(trivial_system.NATIVE), f"-j{os.cpu_count() or 1}", target],
+                          capture_output=True, text=True)  # runners, two programs: 27 s in parallel, 60 s one by one
     assert proc.returncode == 0, proc.stdout + proc.stderr
+
+
+def build_trivial() -> Path:
+    """The C++ trivial system (``make -C native runners``), or a skip saying what building it lacks."""
+    build_native("runners")
     return trivial_system.BINARY
 
 

@@ -8,6 +8,7 @@ missing (``./install.sh --with-podman`` provides both).
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import subprocess
@@ -15,6 +16,7 @@ import sys
 import textwrap
 import time
 from pathlib import Path
+from typing import Iterator
 
 import pytest
 
@@ -131,8 +133,9 @@ def synthetic(tmp_path_factory):
     return seq, seq.select(0, FRAMES)
 
 
-@pytest.fixture
-def session(ready):
+@contextlib.contextmanager
+def spanning_session() -> Iterator[cgroups.Session]:
+    """A cgroup session whose groups span every hierarchy runc touches; at its close all must be gone."""
     try:
         s = cgroups.Session(podman_setup.spanning(cgroups.detect()), register_atexit=False)
     except cgroups.CgroupUnavailable as exc:
@@ -141,6 +144,12 @@ def session(ready):
     dirs = list(s.dirs.values())
     s.close()
     assert not any(os.path.exists(d) for d in dirs), "the session's cgroups were not removed in every hierarchy"
+
+
+@pytest.fixture
+def session(ready):
+    with spanning_session() as s:
+        yield s
 
 
 def run(session, synthetic, tmp_path, *, adapter="", options=None, caps=None, name="r", deadline=False,

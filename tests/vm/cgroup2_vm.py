@@ -67,15 +67,19 @@ DEBS = [
 # needs ~130 s just to start its two workers, past that test's 300 s timeout with a worker restart; and the
 # 1 s stall guard fired once on the first frame (one run in two), before the fault at frame 10.
 EMULATION_SLOW = [
-    "tests/test_faults.py::test_hang_is_caught_by_the_stall_guard_long_before_the_timeout",
+    "tests/test_fault_table.py::test_fault[host-py-hang-with-child]",
     "tests/test_cgroups.py::test_readings_are_cheap_and_sane",
     "tests/test_cgroups.py::test_preexec_joins_before_exec",
     "tests/test_faults.py::test_xdist_worker_crash_fails_that_test_only",
 ]
+# the fault table's host/Python column only (the guest has no Podman; the C++ column would build another runner
+# under emulation): --deselect takes node id prefixes
+FAULT_TABLE_ELSEWHERE = [f"tests/test_fault_table.py::test_fault[{p}-" for p in ("host-cpp", "container-py",
+                                                                                  "container-cpp")]
 DEFAULT_TESTS = [
     "tests/test_cgroups_v2.py", "tests/vm/test_vm_cell.py", "tests/test_cgroups.py", "tests/test_caps.py",
-    "tests/test_telemetry.py", "tests/test_start_gate.py", "tests/test_faults.py",
-] + [f"--deselect={t}" for t in EMULATION_SLOW]
+    "tests/test_telemetry.py", "tests/test_start_gate.py", "tests/test_faults.py", "tests/test_fault_table.py",
+] + [f"--deselect={t}" for t in EMULATION_SLOW + FAULT_TABLE_ELSEWHERE]
 # the run without delegation: only what touches real cgroups, to show the refusal (they skip, saying why)
 PLAIN_TESTS = ["tests/test_cgroups.py", "tests/test_caps.py", "tests/vm/test_vm_cell.py"]
 
