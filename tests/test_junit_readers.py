@@ -164,7 +164,7 @@ def test_default_report_a_failed_threshold_is_the_only_failure_and_the_readers_a
     assert {"slam.frame_loss_pct", "slam.ate_m", "slam.spe_m", "slam.mem_peak_mb", "slam.cpu_mean_cores",
             "slam.run2.frame_loss_pct"} <= set(ok)
     host = suite_properties(suites[0])
-    assert host["slam.host"] and int(host["slam.host_cores"]) >= 1 and host["slam.python"]  # record_testsuite_property
+    assert host["slam.host"] == "alpha" and int(host["slam.host_cores"]) >= 1 and host["slam.python"]  # the label
     # findings: judged and reported (terminal, findings.md/.json), not testcases, not a failure
     assert not [c for c in cases if c.classname.startswith("slamsqueeze.findings")]
     assert "Paper findings: 0 reproduced, 1 not reproduced" in done.stdout

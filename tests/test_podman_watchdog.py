@@ -157,6 +157,39 @@ def test_the_reaper_keeps_the_notes_of_live_harnesses(tmp_path):
     assert messages == ["slamsqueeze: the watchdog of harness pid 999999999 wrote (PROBLEMS): Traceback: boom"]
 
 
+def test_the_watchdog_removes_its_dead_harness_s_cgroup_trees_only(tmp_path):
+    """``remove_groups(pid, start)``: every session of that one dead process (``s<pid>-<start>``, ``...-2``), in
+    every hierarchy; not a dead session of the same pid with another start time, nor a live one."""
+    from pytest_slamsqueeze.constraints import cgroups
+
+    if os.geteuid() != 0:
+        capability.skip("cgroups", "real cgroup tests need root")
+    try:
+        backend = podman_setup.spanning(cgroups.detect())
+        live = cgroups.Session(backend, register_atexit=False)
+    except cgroups.CgroupUnavailable as exc:
+        capability.skip("cgroups", f"no usable cgroups on this host: {exc}")
+    dead = int(subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True,
+                              text=True, check=True).stdout)
+    sessions = [cgroups.Session(backend, session_id=sid, register_atexit=False)
+                for sid in (f"s{dead}-12345", f"s{dead}-12345-2", f"s{dead}-12346")]
+    try:
+        for s in (live, *sessions):
+            s.group("r-1")
+        assert set(cgroups.stale_sessions(backend, owner=(dead, 12345))) == {f"s{dead}-12345", f"s{dead}-12345-2"}
+        said = podman_watchdog.remove_groups(dead, 12345)
+        assert len(said) == 2 and all("cgroup dirs removed" in m and "PROBLEMS" not in m for m in said), said
+        assert not any(os.path.exists(d) for s in sessions[:2] for d in s.dirs.values())
+        assert all(os.path.isdir(d) for d in live.groups["r-1"].paths.values())
+        line = podman_watchdog.report(dead, 12345, {}, [], [], 0.0, said, str(tmp_path))
+        assert line.startswith(f"the harness (pid {dead}) died with no container run outstanding; then removed "
+                               f"stale session s{dead}-12345 "), line
+        assert podman_watchdog.reported(tmp_path) == [f"slamsqueeze: {line}"]
+    finally:
+        for s in (live, *sessions):
+            s.close()
+
+
 # --------------------------------------------------------------------------- with podman
 
 
@@ -239,11 +272,20 @@ def kill_and_time(proc: subprocess.Popen[str], harness: int, name: str) -> float
     return took
 
 
+def check_groups_gone(harness: int) -> None:
+    """The watchdog removes the killed harness's cgroup trees after its containers, in every hierarchy: none is
+    left for the next session to reap. (Another session starting meanwhile could remove them first, as stale:
+    either way none is left.)"""
+    took = wait_until(lambda: groups_of(harness) == [], GONE_WITHIN_S + 2, step=0.05)
+    print(f"cgroup trees of pid {harness} gone {took if took is None else round(took, 2)} s after the container")
+    assert took is not None, f"cgroup folders left after the watchdog: {groups_of(harness)}"
+
+
 def check_the_reap(tmp_path: Path, harness: int, name: str, results: Path) -> None:
     """The next session says what the watchdog removed (its note is in this test's cache: no other session reads
-    it) and no group is left after it. Which session removes the groups is not checked: every session's start
-    removes every stale session's groups, so on a host running other sessions one of theirs may come first
-    (``test_cleanup`` checks the reaper's message where the host is this test's alone)."""
+    it) and nothing is left after it. Whether the note names the groups too is not checked: a session starting
+    elsewhere on the host in the moment between the kill and the watchdog's removal reaps them first, as stale
+    (``test_the_watchdog_removes_its_dead_harness_s_cgroup_trees_only`` checks the watchdog's part)."""
     out = next_session(tmp_path)
     assert "its watchdog removed 1 container(s)" in out and name in out, out
     assert groups_of(harness) == [], "cgroup folders left after the reap"
@@ -267,6 +309,7 @@ def test_kill_9_of_pytest_removes_its_container_within_seconds(ready, sequence, 
         assert started == (when == "mid-run"), "killed at the wrong moment"
         proc.wait(timeout=10)
         assert took is not None and took < GONE_WITHIN_S, f"container {name} still there {took} s after kill -9"
+        check_groups_gone(proc.pid)
         if when == "before-the-runner":  # and no CLI left to make it later
             time.sleep(2)
             assert not container_exists(name)
@@ -293,6 +336,7 @@ def test_kill_9_of_an_xdist_worker_removes_its_container_within_seconds(ready, s
         name = cli.cmdline()[cli.cmdline().index("--name") + 1]
         took = kill_and_time(proc, worker, name)
         assert took is not None and took < GONE_WITHIN_S, f"container {name} still there {took} s after kill -9"
+        check_groups_gone(worker)
         out, _ = proc.communicate(timeout=180)  # the controller goes on without the worker and ends
         check_the_reap(tmp_path, worker, name, results)
     finally:

@@ -238,6 +238,7 @@ def test_three_shards_on_three_hosts_merge_into_one_report(tmp_path, tiny) -> No
         assert record["host"] == f"board-{k}" and record["save"] == "main" and record["findings_context"]
         assert record["findings"] == "junit"
         hosts.update({nodeid: f"board-{k}" for nodeid in record["items"]})
+        assert suite_properties(tmp_path / f"{k}.xml")["slam.host"] == [f"board-{k}"]  # the testcases' label
         shards.append(results)
     assert len(hosts) == CELL_ITEMS + 1
     merged = tmp_path / "merged"
@@ -265,6 +266,9 @@ def test_three_shards_on_three_hosts_merge_into_one_report(tmp_path, tiny) -> No
     assert names[:CELL_ITEMS + 1] == [n.replace(".py::", "::") for n in json.loads(
         (shards[0] / shard.FILE).read_text())["collected"]]  # in the session's order
     assert suite.get("tests") == str(len(cases)) and suite.get("skipped") == str(1 + 14)
+    facts = suite_properties(merged / "junit.xml")  # each host fact once, one value per host, in slam.host's order
+    assert facts["slam.host"] == ["board-1,board-2,board-3"]
+    assert len(facts["slam.host_cores"]) == 1 and len(facts["slam.host_cores"][0].split(",")) == 3
     for case in cases:
         props = {p.get("name"): p.get("value") for p in case.iter("property")}
         nodeid = f"{case.get('classname')}.py::{case.get('name')}"
@@ -278,6 +282,34 @@ def test_three_shards_on_three_hosts_merge_into_one_report(tmp_path, tiny) -> No
     partial = tmp_path / "partial"
     assert merge(shards[0], shards[1], "--into", partial, "--plots", "none") == 0
     assert any("3/3 not given" in w for w in json.loads((partial / "merge.json").read_text())["warnings"])
+
+
+def suite_properties(xml: Path) -> dict[str, list[str]]:
+    """The first testsuite's own properties (not its testcases'): name -> every value it is given."""
+    props: dict[str, list[str]] = {}
+    for p in next(ET.parse(xml).getroot().iter("testsuite")).findall("properties/property"):
+        props.setdefault(p.get("name"), []).append(p.get("value"))
+    return props
+
+
+def test_merged_host_facts_are_one_per_name_with_a_value_per_host(tmp_path) -> None:
+    from pytest_slamsqueeze.reporting.merge import merge_junit
+
+    def shard_file(name: str, host: str, cores: str, extra: str = "") -> Path:
+        path = tmp_path / f"{name}.xml"
+        path.write_text(f'<testsuites><testsuite name="pytest" hostname="machine" timestamp="2026-01-0{name}T00:00:00">'
+                        f'<properties><property name="slam.host" value="{host}"/>'
+                        f'<property name="slam.host_cores" value="{cores}"/>{extra}</properties>'
+                        f'<testcase classname="t" name="test_{name}" time="1"/></testsuite></testsuites>')
+        return path
+
+    one, two, three = shard_file("1", "b", "8"), shard_file("2", "a", "4"), shard_file("3", "b", "8")
+    shard_file("4", "a", "4", '<property name="user" value="x"/>')
+    merge_junit([one, three], tmp_path / "same.xml", [], [], {})  # one host: as it was
+    assert suite_properties(tmp_path / "same.xml") == {"slam.host": ["b"], "slam.host_cores": ["8"]}
+    merge_junit([one, two, three, tmp_path / "4.xml"], tmp_path / "two.xml", [], [], {})
+    assert suite_properties(tmp_path / "two.xml") == {"slam.host": ["a,b"], "slam.host_cores": ["4,8"],
+                                                      "user": ["x"]}
 
 
 # -- (d) what merge refuses ----------------------------------------------------------------

@@ -143,7 +143,7 @@ def test_a_session_as_slurm_shards_merges_into_one_report(cluster, tmp_path, req
              if not c.get("classname", "").startswith("slamsqueeze.findings")]
     assert len(names) == len(set(names)) == CELL_ITEMS + 1, names
     hosts = {p.get("value") for case in suite.findall("testcase") for p in case.iter("property")
-             if p.get("name") == "slam.host"}  # each cell's label (the suite's own slam.host is the machine's name)
+             if p.get("name") == "slam.host"}  # each cell's label (the suite's own slam.host is the same label)
     assert hosts == {cluster.node}, hosts
     table = next((merged / "tables").glob("test_cells-*.md")).read_text()  # one host: rows without "@host"
     assert "trivial stereo" in table and "no deadline" in table and "deadline" in table, table

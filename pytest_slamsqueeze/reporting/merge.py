@@ -55,6 +55,7 @@ from pytest_slamsqueeze.reporting import PLOTS
 SHARD_FILE = "shard.json"  # surface/shard.py writes it
 JUNIT_FILE = "junit.xml"
 FINDINGS_CLASS = "slamsqueeze.findings"  # the findings testcases' classname: judged again here
+HOST_FACT = "slam."  # a suite's plain slam.* properties are its host's facts (surface/junit.host_facts)
 IDENTITY_LABELS = ("experiment", "column_index", "sensor", "caps", "deadline", "rate_hz", "capacity", "policy",
                    "repeats", "runtime", "variant", "gpu_caps")
 
@@ -316,8 +317,10 @@ def _seconds(text: str | None) -> Decimal:
 def merge_junit(files: list[Path], target: Path, outcomes: list[Any], order: list[str],
                 folders: dict[str, str], family: str | None = None, finding_error: str | None = None) -> Path:
     """One JUnit file from ``files``: one testsuite with every testcase (each exactly once; the shards'
-    findings testcases replaced by ``outcomes``'), the suites' properties (each name and value once),
-    counts and time recomputed from the testcases it holds, the earliest start and every host name.
+    findings testcases replaced by ``outcomes``'), the suites' properties (each name and value once;
+    from several hosts, each host fact once with one value per host, ``slam.host=a,b``,
+    ``slam.host_cores=4,8``), counts and time recomputed from the testcases it holds, the earliest start
+    and every host name.
 
     Outside a session there is no public API that writes a testcase as junitxml does, so the findings'
     are written by junitxml's own ``LogXML`` (the same XML as a session's, byte for byte)."""
@@ -340,10 +343,12 @@ def merge_junit(files: list[Path], target: Path, outcomes: list[Any], order: lis
 
     plain: list[tuple[str, str]] = []
     piped: list[tuple[str, str]] = []
+    facts: dict[str, dict[str, str]] = {}  # host label -> its facts, from its first suite
     cases: list[tuple[tuple[Any, ...], ET.Element]] = []
     seen_cases: set[str] = set()
     for _, _, _, suite in suites:
         props = suite.find("properties")
+        mine: dict[str, str] = {}
         for p in props.findall("property") if props is not None else []:
             name, value = p.get("name", ""), repoint(p.get("value"))
             if name.startswith("slamsqueeze/findings::"):
@@ -351,8 +356,13 @@ def merge_junit(files: list[Path], target: Path, outcomes: list[Any], order: lis
             entry = (name, value or "")
             if "|" in name:
                 piped.append(entry)
-            elif entry not in plain:
+                continue
+            if name.startswith(HOST_FACT):
+                mine.setdefault(*entry)
+            if entry not in plain:
                 plain.append(entry)
+        if mine:
+            facts.setdefault(mine.get("slam.host", ""), mine)
         for case in suite.findall("testcase"):
             cls, name = case.get("classname", ""), case.get("name", "")
             if cls == FINDINGS_CLASS or cls.startswith(FINDINGS_CLASS + "."):
@@ -390,6 +400,11 @@ def merge_junit(files: list[Path], target: Path, outcomes: list[Any], order: lis
         timestamp=suites[0][0][1] if suites else "",
         hostname=",".join(sorted({h for _, h, _, _ in suites if h})),
     )
+    if len(facts) > 1:  # several hosts: each fact once, one value per host, in slam.host's order
+        hosts = sorted(facts)
+        names = list(dict.fromkeys(n for h in hosts for n in facts[h]))
+        plain = ([(n, ",".join(facts[h].get(n, "") for h in hosts)) for n in names]
+                 + [e for e in plain if not e[0].startswith(HOST_FACT)])
     props_node = ET.SubElement(suite, "properties")
     for name, value in plain + piped_unique + suite_props:
         ET.SubElement(props_node, "property", name=name, value=value)

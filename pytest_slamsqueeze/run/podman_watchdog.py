@@ -28,9 +28,13 @@ run`` starts (so a harness killed before the container exists is covered too), a
 that ended. When the harness dies with containers outstanding, the watchdog removes them and keeps
 removing until no ``podman run`` of theirs is alive (a CLI still creating its container makes it
 after the first sweep). It never signals the CLI: a podman killed in the middle of an operation can
-leave a container's lock held. What it removed goes into each run's folder (``watchdog.txt``) and
-into a note that the next session's reaper reports (:func:`reported`, from ``podman.reap_stale``).
-If the watchdog itself is killed, the reaper still removes the containers by their session label.
+leave a container's lock held. Then it removes the dead harness's cgroup trees (every session named
+after its pid and start time, ``s<pid>-<start>``, in every hierarchy: what ``remove_stale`` removes
+at the next session's start, limited to this one harness, so no other session's groups are touched),
+so a killed run leaves no empty group behind either. What it removed goes into each run's folder
+(``watchdog.txt``) and into a note that the next session's reaper reports (:func:`reported`, from
+``podman.reap_stale``). If the watchdog itself is killed, the reaper still removes the containers by
+their session label, and the groups as stale sessions.
 """
 
 from __future__ import annotations
@@ -131,7 +135,7 @@ class Watchdog:
         with open(self._log, "ab") as log:
             # stdout/stderr to a log beside the notes: the harness's own may be pytest's capture file
             self._proc = subprocess.Popen(
-                [sys.executable, "-m", __name__, str(me), str(_starttime(me))],
+                [sys.executable, "-m", __name__, str(me), str(_starttime(me)), str(notes)],
                 stdin=subprocess.PIPE, stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
                 cwd="/")
         assert self._proc.stdin is not None
@@ -285,13 +289,31 @@ def sweep(runs: dict[str, dict[str, str]], bound_s: float = SWEEP_S) -> tuple[li
     return sorted(removed), problems, time.monotonic() - t0
 
 
+def remove_groups(pid: int, start: int) -> list[str]:
+    """The dead harness's cgroup trees, once its containers are gone: ``remove_stale``'s messages."""
+    from pytest_slamsqueeze.constraints.cgroups import CgroupUnavailable, detect, remove_stale
+    from pytest_slamsqueeze.run.podman_setup import spanning
+
+    try:
+        return remove_stale(spanning(detect()), owner=(pid, start))
+    except CgroupUnavailable:  # no cgroups here: no trees either
+        return []
+    except OSError as exc:
+        return [f"PROBLEMS: its cgroup trees: {exc}"]
+
+
 def report(pid: int, start: int, runs: dict[str, dict[str, str]], removed: list[str], problems: list[str],
-           took: float) -> str:
-    """Say what was done: in each run's folder and in a note per notes folder for the next session."""
-    sessions = sorted({r.get("session", "?") for r in runs.values()})
-    line = (f"the harness (pid {pid}, session {', '.join(sessions)}) died during a container run; its watchdog "
-            f"removed {len(removed)} container(s) {took:.1f} s later: {', '.join(removed) or '-'}"
-            + (f"; PROBLEMS: {'; '.join(problems)}" if problems else ""))
+           took: float, groups: Iterable[str] = (), notes: str | None = None) -> str:
+    """Say what was done: in each run's folder and in a note per notes folder (the runs', ``notes``) for the
+    next session. ``groups``: what :func:`remove_groups` said."""
+    if runs:
+        sessions = sorted({r.get("session", "?") for r in runs.values()})
+        line = (f"the harness (pid {pid}, session {', '.join(sessions)}) died during a container run; its watchdog "
+                f"removed {len(removed)} container(s) {took:.1f} s later: {', '.join(removed) or '-'}"
+                + (f"; PROBLEMS: {'; '.join(problems)}" if problems else ""))
+    else:
+        line = f"the harness (pid {pid}) died with no container run outstanding"
+    line += "".join(f"; then {m.removeprefix('slamsqueeze: ')}" for m in groups)
     stamp = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
     for folder in sorted({r["out"] for r in runs.values() if r.get("out")}):
         try:
@@ -299,7 +321,7 @@ def report(pid: int, start: int, runs: dict[str, dict[str, str]], removed: list[
                 fh.write(f"{stamp} {line}\n")
         except OSError:
             pass
-    for notes in sorted({r["notes"] for r in runs.values() if r.get("notes")}):
+    for notes in sorted({r["notes"] for r in runs.values() if r.get("notes")} | ({notes} if notes else set())):
         try:
             Path(notes).mkdir(parents=True, exist_ok=True)
             with open(Path(notes) / f"{note_stem(pid, start)}.txt", "a") as fh:
@@ -334,15 +356,17 @@ def reported(notes: Path) -> list[str]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m pytest_slamsqueeze.run.podman_watchdog PID STARTTIME``, started by :class:`Watchdog`."""
+    """``python -m pytest_slamsqueeze.run.podman_watchdog PID STARTTIME [NOTES]``, started by :class:`Watchdog`."""
     args = list(sys.argv[1:] if argv is None else argv)
     pid, start = int(args[0]), int(args[1])
     runs: dict[str, Any] = {}
-    if not wait_for_death(pid, start, sys.stdin.fileno(), runs) or not runs:
+    if not wait_for_death(pid, start, sys.stdin.fileno(), runs):
         return 0
-    removed, problems, took = sweep(runs)
-    report(pid, start, runs, removed, problems, took)  # the log stays for tracebacks: the reaper shows one
-    return 1 if problems else 0
+    removed, problems, took = sweep(runs) if runs else ([], [], 0.0)
+    groups = remove_groups(pid, start)  # after the containers: podman no longer holds any of them
+    if runs or groups:  # the log stays for tracebacks: the reaper shows one
+        report(pid, start, runs, removed, problems, took, groups, args[2] if len(args) > 2 else None)
+    return 1 if problems or any("PROBLEMS" in m for m in groups) else 0
 
 
 if __name__ == "__main__":

@@ -80,10 +80,13 @@ def junit_path(config: pytest.Config) -> Path | None:
 
 
 def host_facts() -> dict[str, str]:
+    """The suite's ``slam.*`` properties: the host label its testcases carry (``SLAMSQUEEZE_HOST``, else the
+    machine's name, which the suite's ``hostname`` attribute holds) and that host's facts."""
     from pytest_slamsqueeze.constraints.caps import available_cores
+    from pytest_slamsqueeze.surface.remote import host_label
 
     return {
-        "slam.host": platform.node(),
+        "slam.host": host_label(),
         "slam.host_cores": str(available_cores()),
         "slam.host_memory_gib": f"{os.sysconf('SC_PAGE_SIZE') * os.sysconf('SC_PHYS_PAGES') / 2**30:.1f}",
         "slam.kernel": platform.release(),

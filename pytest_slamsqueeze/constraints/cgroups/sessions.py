@@ -240,28 +240,37 @@ def _find_trees(fs: CgroupFS, top: str, depth: int = 8) -> Iterator[str]:
             yield from _find_trees(fs, path, depth - 1)
 
 
-def stale_sessions(backend: Backend | None = None) -> dict[str, list[str]]:
-    """Session id -> its dirs (all hierarchies), for sessions whose owner is gone."""
+def _owned_by(session_id: str, owner: tuple[int, int] | None) -> bool:
+    m = SESSION_RE.match(session_id)
+    return owner is None or (m is not None and (int(m.group(1)), int(m.group(2))) == owner)
+
+
+def stale_sessions(backend: Backend | None = None, owner: tuple[int, int] | None = None) -> dict[str, list[str]]:
+    """Session id -> its dirs (all hierarchies), for sessions whose owner is gone (only those of ``owner``,
+    a (pid, start time), when given)."""
     backend = backend or detect()
     found: dict[str, list[str]] = {}
     for top in backend.search_roots():
         for tree in _find_trees(backend.fs, top):
             for sid in backend.fs.subdirs(tree):
-                if session_owner_alive(sid) is False:
+                if _owned_by(sid, owner) and session_owner_alive(sid) is False:
                     found.setdefault(sid, []).append(os.path.join(tree, sid))
     return found
 
 
-def remove_stale(backend: Backend | None = None, *, timeout: float = 5.0) -> list[str]:
+def remove_stale(backend: Backend | None = None, *, timeout: float = 5.0,
+                 owner: tuple[int, int] | None = None) -> list[str]:
     """Kill what dead sessions left running and remove their trees; say what was done.
 
     A session is stale when its owner pid no longer exists, is a zombie, or
     now belongs to a process with another start time (pid reuse). Live
     sessions, including other pytest processes running beside us, are left alone.
+    ``owner`` (pid, start time) limits it to that one process's sessions: what a dead
+    harness's watchdog removes (``run/podman_watchdog.py``).
     """
     backend = backend or detect()
     messages: list[str] = []
-    for sid, dirs in sorted(stale_sessions(backend).items()):
+    for sid, dirs in sorted(stale_sessions(backend, owner).items()):
         fate = _owner_fate(sid)
         names: set[str] = set()
         killed: list[int] = []
