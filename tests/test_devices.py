@@ -124,8 +124,8 @@ def _session(folder: Path, *args: str, ini: str = "") -> subprocess.CompletedPro
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(TESTS), str(folder)]))
     env.pop("PYTEST_ADDOPTS", None)
     cmd = [sys.executable, "-m", "pytest", "-p", "no:cacheprovider", "-q", "-rfs", "--squeeze-cache",
-           str(folder / "cache"), "--squeeze-quiet-cores", "100", "--squeeze-slow-host", "0", "--squeeze-plots", "none",
-           "--squeeze-findings", "off", *args]
+           str(folder / "cache"), "--squeeze-quiet-cores", "100", "--squeeze-quiet-steal", "100",
+           "--squeeze-slow-host", "0", "--squeeze-plots", "none", "--squeeze-findings", "off", *args]
     return subprocess.run(cmd, cwd=folder, env=env, capture_output=True, text=True, timeout=300)
 
 

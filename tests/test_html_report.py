@@ -57,7 +57,8 @@ def test_fails(slam_run):
     pass
 '''
 FAILURE = "RuntimeError: asked to fail at frame 5"
-QUIET = ["--squeeze-quiet-cores", "100", "--squeeze-slow-host", "0"]  # no host marks: only failed runs are drawn
+# no host marks: only failed runs are drawn (the VM host's CPU steal marks runs too: 5-42 % here)
+QUIET = ["--squeeze-quiet-cores", "100", "--squeeze-quiet-steal", "100", "--squeeze-slow-host", "0"]
 
 
 def has_pytest_html() -> bool:

@@ -70,7 +70,8 @@ def test_skipped():
 def test_plain():
     pass
 '''
-QUIET = ["--squeeze-quiet-cores", "100", "--squeeze-slow-host", "0", "--squeeze-plots", "none"]
+QUIET = ["--squeeze-quiet-cores", "100", "--squeeze-quiet-steal", "100", "--squeeze-slow-host", "0",
+         "--squeeze-plots", "none"]
 FINDINGS = 14
 
 

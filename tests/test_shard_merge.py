@@ -58,7 +58,8 @@ def test_plain():
     pass
 '''
 CELL_ITEMS = 4  # test_a x 2, test_b, test_skips
-QUIET = ["--squeeze-quiet-cores", "100", "--squeeze-slow-host", "0"]  # no host-speed marks: no per-run plots
+# no host-speed marks: no per-run plots (the VM host's CPU steal marks runs too: 5-42 % here)
+QUIET = ["--squeeze-quiet-cores", "100", "--squeeze-quiet-steal", "100", "--squeeze-slow-host", "0"]
 
 
 def project(folder: Path) -> Path:
