@@ -61,7 +61,8 @@ import trivial_system  # noqa: E402
 PATHS = ("host-py", "host-cpp", "container-py", "container-cpp")
 FAULT_BINARY = trivial_system.NATIVE / "build" / "fault_system"
 IMAGES = {"py": "orbslam3", "cpp": "base"}  # where each runner runs in a container
-HANG_S = 3.0  # the hang row's timeout: short, the table's time is mostly its waits
+HANG_S = 5.0  # the hang row's timeout: short, the table's time is mostly its waits; long enough for a busy
+# host to start the Python runner (under emulation it was still importing at 3 s, tests/vm/cgroup2_vm.py)
 FILES = ("spec.json", "events.csv", "poses_live.txt", "telemetry.csv", "summary.json", "runner.log")
 
 

@@ -61,12 +61,15 @@ DEBS = [
 # tests/test_cleanup.py is left out: it needs ORB-SLAM3 and renders the 500-frame embedded sequence first,
 # which under TCG took minutes and then segfaulted inside numpy (qemu 7.2's emulation of -cpu max's vector
 # instructions); its cgroup side (stale trees after kill -9) is covered by test_cgroups.py.
-# Four tests time the host, not cgroups, and fail only because emulation is slow (seen in the guest, they
+# Five tests time the host, not cgroups, and fail only because emulation is slow (seen in the guest, they
 # pass on the host): a telemetry sample took 11 ms against a 1 ms budget; `python -c` took 1.1 s of CPU to
 # start, so the late-join control (joins after 0.2 s) caught most of it; the pytester xdist session
-# needs ~130 s just to start its two workers, past that test's 300 s timeout with a worker restart; and the
-# 1 s stall guard fired once on the first frame (one run in two), before the fault at frame 10.
+# needs ~130 s just to start its two workers, past that test's 300 s timeout with a worker restart; the
+# 1 s stall guard fired once on the first frame (one run in two), before the fault at frame 10; and the
+# fault table's hang row (22 Dec) timed out while the Python runner was still importing, before it had
+# written events.csv, so the row's "files kept" failed.
 EMULATION_SLOW = [
+    "tests/test_fault_table.py::test_fault[host-py-hang]",
     "tests/test_fault_table.py::test_fault[host-py-hang-with-child]",
     "tests/test_cgroups.py::test_readings_are_cheap_and_sane",
     "tests/test_cgroups.py::test_preexec_joins_before_exec",
