@@ -6,7 +6,8 @@ and a SLAM developer asks ("how many cores does my merge need now?") is a
 threshold crossing of a noisy response: frame loss, ATE or SPE against the
 budget. This module holds the search and its judgement; it runs nothing (the
 caller's ``measure`` runs a probe's repeats), so it is tested with made-up
-responses and used with real runs alike.
+responses and used with real runs alike. A search's record (``budgets/<search>.json``) is stored in
+a baseline here too (``save``, ``load``), beside the baseline's cells of its host.
 
 **A probe** (one budget on the search's grid) is judged threshold by threshold
 with ``verdict.compare_runs`` against a constant side: the gate's ceiling
@@ -64,10 +65,14 @@ step)`` is all it needs.
 
 from __future__ import annotations
 
+import json
 import math
+import time
 from dataclasses import asdict, dataclass, field
+from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
 
+from pytest_slamsqueeze.core.files import write_json_atomic
 from pytest_slamsqueeze.evaluation import gate
 from pytest_slamsqueeze.evaluation import verdict as vd
 from pytest_slamsqueeze.evaluation.results import spread_stats
@@ -84,6 +89,7 @@ AXES: dict[str, tuple[str, float, float | None, float | None]] = {
     "gpu_memory_mb": ("MB", 64.0, None, 4096.0),
 }
 NOUN = {"cpu": "cores", "memory_mb": "memory", "gpu_sm_pct": "GPU share", "gpu_memory_mb": "GPU memory"}
+FOLDER = "budgets"  # the search records: in a results folder, and in a baseline's host folder
 
 
 class BudgetError(ValueError):
@@ -419,8 +425,6 @@ def measure_probe(plan: Plan, value: float, measure: Measure) -> Probe:
 
 def search(plan: Plan, measure: Measure, clock: Callable[[], float] | None = None) -> BudgetResult:
     """The least grid budget at which ``plan``'s thresholds hold, by bisection (see the module)."""
-    import time
-
     clock = clock or time.monotonic
     started = clock()
     grid = plan.axis.grid
@@ -452,6 +456,43 @@ def search(plan: Plan, measure: Measure, clock: Callable[[], float] | None = Non
     out.below = max(fails) if fails else 0.0
     out.wall_s = clock() - started
     return out
+
+
+# -- the budget in a baseline -----------------------------------------------------------------------
+def stored_path(folder: Path, name: str, host: str, uid: str) -> Path:
+    """``<baselines>/<NAME>/<host>/budgets/<search>.json``: beside the baseline's cell files of that host
+    (whose reader globs only its own folder's ``*.json``)."""
+    from pytest_slamsqueeze.evaluation import baseline
+
+    return baseline.cell_path(folder, name, host, uid).parent / FOLDER / f"{uid}.json"
+
+
+def save(folder: Path, name: str, record: dict[str, Any]) -> Path:
+    """One search into the baseline, with the earlier saves as its history (records of runs left out)."""
+    path = stored_path(folder, name, record["host"], record["uid"])
+    history: list[dict[str, Any]] = []
+    if path.is_file():
+        try:
+            old = json.loads(path.read_text())
+            history = (old.get("history") or []) + [_brief(old)]
+        except (OSError, ValueError, KeyError):
+            history = []
+    path.parent.mkdir(parents=True, exist_ok=True)
+    write_json_atomic(path, {**record, "saved": time.strftime("%Y-%m-%dT%H:%M:%S"), "history": history[-50:]})
+    return path
+
+
+def _brief(old: dict[str, Any]) -> dict[str, Any]:
+    s = old.get("search") or {}
+    return {k: s.get(k) for k in ("budget", "below", "status", "runs", "thresholds", "step")} | {"saved": old.get("saved")}
+
+
+def load(folder: Path, name: str, host: str, uid: str) -> dict[str, Any] | None:
+    path = stored_path(folder, name, host, uid)
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
 
 
 # -- gating on a budget ----------------------------------------------------------------------------

@@ -27,7 +27,7 @@ from typing import Any
 from pytest_slamsqueeze.evaluation import budget
 from pytest_slamsqueeze.evaluation.gate import EVERY, SUCCEEDED
 
-FOLDER = "budgets"
+FOLDER = budget.FOLDER
 #: what the frontier shows of each probe: (record field, label, unit, digits, which runs)
 SHOWN = (("frame_loss_pct", "frame loss", "%", 1, EVERY), ("ate_m", "ATE", "m", 3, SUCCEEDED),
          ("spe_m", "SPE", "m", 3, SUCCEEDED), ("poses", "K", "", 0, SUCCEEDED))
@@ -37,14 +37,28 @@ DECISION_COLOUR = {budget.PASS: "#2ca02c", budget.FAIL: "#d62728", budget.UNDECI
 
 
 def load_searches(results_dir: Path) -> list[dict[str, Any]]:
-    """Every search record of the folder, in name order."""
+    """Every search record of the folder, in name order; ``file``: its file's stem (the search's uid, or
+    ``uid@host`` in a merged folder where several hosts ran it), which names its plot."""
     out = []
     for path in sorted((Path(results_dir) / FOLDER).glob("*.json")):
         try:
-            out.append(json.loads(path.read_text()))
-        except (OSError, ValueError):
+            out.append(json.loads(path.read_text()) | {"file": path.stem})
+        except (OSError, ValueError, TypeError):
             continue
     return out
+
+
+def plot_path(results_dir: Path, rec: dict[str, Any]) -> Path:
+    from pytest_slamsqueeze.reporting.plotkit import stem
+
+    return Path(results_dir) / "plots" / f"budget-{stem(rec.get('file') or rec['uid'])}.png"
+
+
+def who(rec: dict[str, Any], searches: list[dict[str, Any]]) -> str:
+    """``system sensor``, and ``@host`` where the searches come from several hosts (a merged folder), as the
+    cell tables name a merged cell."""
+    several = len({str(r.get("host") or "") for r in searches}) > 1
+    return f"{rec.get('system')} {rec.get('sensor')}" + (f" @{rec.get('host')}" if several else "")
 
 
 def _values(probe: dict[str, Any], field: str, which: str) -> list[float | None]:
@@ -64,8 +78,8 @@ def figure(probe: dict[str, Any], field: str, which: str, digits: int) -> str:
     return f"{mean:.{digits}f} [{lo:.{digits}f}, {hi:.{digits}f}]"
 
 
-def _title(rec: dict[str, Any]) -> str:
-    return f"{rec.get('system')} {rec.get('sensor')} on {rec.get('dataset')} ({rec.get('setting')})"
+def _title(rec: dict[str, Any], searches: list[dict[str, Any]]) -> str:
+    return f"{who(rec, searches)} on {rec.get('dataset')} ({rec.get('setting')})"
 
 
 def _question(rec: dict[str, Any]) -> str:
@@ -84,7 +98,7 @@ def frontier_markdown(searches: list[dict[str, Any]]) -> str:
              "(its alpha over every test the search could make). \u00d7: undefined (no run succeeded).", ""]
     for rec in searches:
         s = rec["search"]
-        parts += [f"## {_title(rec)}", "", s.get("line", ""), ""]
+        parts += [f"## {_title(rec, searches)}", "", s.get("line", ""), ""]
         head = [f"{s['axis']} ({s['unit']})", "runs", "decision", *(f"{label} ({unit})" if unit else label
                                                                   for _, label, unit, _, _ in SHOWN), "why"]
         parts.append("| " + " | ".join(head) + " |")
@@ -130,7 +144,7 @@ def ranking_markdown(searches: list[dict[str, Any]]) -> str:
         parts.append("| rank | system | least | bracket | resolved to the step | probes | runs | undecided at | wall |")
         parts.append("|---|---|---|---|---|---|---|---|---|")
         ranked = sorted(recs, key=lambda r: (r["search"].get("budget") is None, r["search"].get("budget") or 0,
-                                             str(r.get("system"))))
+                                             str(r.get("system")), str(r.get("host"))))
         for i, rec in enumerate(ranked, 1):
             s = rec["search"]
             unit = s["unit"]
@@ -140,14 +154,14 @@ def ranking_markdown(searches: list[dict[str, Any]]) -> str:
                 least = f"{s['budget']:g} {unit}"
                 bracket = f"({s.get('below') or 0:g}, {s['budget']:g}]"
             undecided = ", ".join(f"{v:g}" for v in s.get("undecided") or []) or "-"
-            parts.append(f"| {i} | {rec.get('system')} {rec.get('sensor')} | {least} | {bracket} | "
+            parts.append(f"| {i} | {who(rec, searches)} | {least} | {bracket} | "
                          f"{'yes' if s.get('resolved') else 'no'} (step {s['step']:g}) | {len(s.get('probes') or [])} | "
                          f"{s.get('runs')} | {undecided} | {s.get('wall_s', 0):.0f} s |")
         parts.append("")
     return "\n".join(parts)
 
 
-def plot_search(rec: dict[str, Any], path: Path) -> Path:
+def plot_search(rec: dict[str, Any], path: Path, title: str | None = None) -> Path:
     """Frame loss, ATE and SPE against the budget: each probe with its interval, thresholds, the least budget."""
     import matplotlib
     from matplotlib.figure import Figure
@@ -188,15 +202,13 @@ def plot_search(rec: dict[str, Any], path: Path) -> Path:
                     Line2D([], [], color="#1f77b4", label="least budget (shaded: its bracket)"),
                     Line2D([], [], ls="none", marker="x", color="0.3", label="undefined (no run succeeded)")]
         fig.legend(handles=handles, loc="outside lower center", ncols=6, frameon=False)
-        fig.suptitle(f"{_title(rec)}: {s.get('line', '')}", fontsize=8, wrap=True)
+        fig.suptitle(f"{title or _title(rec, [rec])}: {s.get('line', '')}", fontsize=8, wrap=True)
         return save(fig, path)
 
 
 def write(results_dir: Path, draw: bool = True) -> list[Path]:
     """The frontier and ranking tables and (``draw``) one plot per search; nothing when the folder holds no
     search."""
-    from pytest_slamsqueeze.reporting.plotkit import stem
-
     results_dir = Path(results_dir)
     searches = load_searches(results_dir)
     if not searches:
@@ -209,5 +221,5 @@ def write(results_dir: Path, draw: bool = True) -> list[Path]:
         (out / name).write_text(text)
         written.append(out / name)
     for rec in searches if draw else []:
-        written.append(plot_search(rec, results_dir / "plots" / f"budget-{stem(rec['uid'])}.png"))
+        written.append(plot_search(rec, plot_path(results_dir, rec), _title(rec, searches)))
     return written

@@ -319,7 +319,7 @@ def budgets_section(results_dir: Path, shown: set[Path]) -> str:
         least = "none" if s.get("budget") is None else f"{s['budget']:g} {s['unit']}"
         cls = "ok" if s.get("budget") is not None and s.get("resolved") else ("failed" if s.get("budget") is None
                                                                              else "warn")
-        cells = [f"{rec.get('system')} {rec.get('sensor')}", str(rec.get("setting")), " and ".join(s["thresholds"]),
+        cells = [frontier.who(rec, searches), str(rec.get("setting")), " and ".join(s["thresholds"]),
                  least, f"({s.get('below') or 0:g}, {s['budget']:g}]" if s.get("budget") is not None else "",
                  str(len(s.get("probes") or [])), str(s.get("runs")),
                  ", ".join(f"{v:g}" for v in s.get("undecided") or []) or "-"]
@@ -328,8 +328,8 @@ def budgets_section(results_dir: Path, shown: set[Path]) -> str:
              _table(["system", "setting", "thresholds", "least", "bracket", "probes", "runs", "undecided at"], rows,
                     "budgets")]
     for rec in searches:
-        parts.append(f"<p>{escape(rec['uid'])}: {escape(rec['search'].get('line', ''))}</p>")
-        plot = results_dir / "plots" / f"budget-{_stem(rec['uid'])}.png"
+        parts.append(f"<p>{escape(rec['file'])}: {escape(rec['search'].get('line', ''))}</p>")
+        plot = frontier.plot_path(results_dir, rec)
         if plot.is_file():
             parts.append(_figure(results_dir, plot))
             shown.add(plot)

@@ -1,14 +1,16 @@
 """``slamsqueeze merge RESULTS... --into DIR``: one results folder from many (shards, hosts, sessions).
 
-Every folder's cells, run folders and skips are copied into DIR, each cell
-keeping its host label (``labels.host``); then DIR gets what a session writes
-at its end, from the merged cells: ``results.json``, the tables, the plots, the
-paper's findings (judged here on every cell, with the hosts' contexts
-combined, as ``--findings`` or the shards' ``--squeeze-findings`` say:
-``report``, ``junit`` or ``off``), ``metrics.json``/``.csv``, one JUnit file
-from the folders' ``junit.xml`` and ``--junit`` files, the baseline file set
-when the shards saved one (or ``--save``), and last ``report.html``
-(reporting/html.py), whose header names the merged folders.
+Every folder's cells, run folders, skips and least-budget searches
+(``budgets/``) are copied into DIR, each cell and search keeping its host label
+(``labels.host``, a search's ``host``); then DIR gets what a session writes at
+its end, from the merged cells: ``results.json``, the tables (the budget
+frontier and ranking too), the plots, the paper's findings (judged here on
+every cell, with the hosts' contexts combined, as ``--findings`` or the shards'
+``--squeeze-findings`` say: ``report``, ``junit`` or ``off``),
+``metrics.json``/``.csv``, one JUnit file from the folders' ``junit.xml`` and
+``--junit`` files, the baseline file set (cells and searches) when the shards
+saved one (or ``--save``), and last ``report.html`` (reporting/html.py), whose
+header names the merged folders.
 
 One cell id (``cells/<uid>.json``) in several folders:
 
@@ -26,6 +28,11 @@ One cell id (``cells/<uid>.json``) in several folders:
   folder's (in the order given) and lists the others in ``merge.json``: a
   table entry is one measurement, and silently choosing or pooling two
   sessions' runs would hide that they differ.
+
+A search (``budgets/<search>.json``) is kept as its probe cells are: once per
+host (``...@host`` where several hosts ran it), once when the same record
+comes twice, and run again on one host only with ``--allow-repeats`` (the
+first folder's).
 
 Everything written is deterministic: cells keep their file names (so the
 tables' order is the sessions'), the JUnit file orders its testcases by the
@@ -48,6 +55,7 @@ from pathlib import Path
 from typing import Any
 
 from pytest_slamsqueeze.core.files import read_json
+from pytest_slamsqueeze.evaluation import budget
 from pytest_slamsqueeze.evaluation.findings import Context, FindingCheckError
 from pytest_slamsqueeze.evaluation.results import SPREADS
 from pytest_slamsqueeze.reporting import PLOTS
@@ -258,6 +266,38 @@ def _copy_skips(sources: list[Source], into: Path) -> None:
             (into / "skips" / name).write_bytes(data)
 
 
+def _choose_budgets(sources: list[Source], allow_repeats: bool, out: Merged) -> list[tuple[str, dict[str, Any]]]:
+    """The least-budget searches to keep (``budgets/<search>.json``, surface/budget_search.py), each with its
+    target file stem, as the cells are chosen: one search on several hosts is kept once per host, each file
+    then named ``<search>@host``; the very same record twice (a folder given twice) once; one search run again
+    on one host (its probes, cells measured twice, are refused unless ``--allow-repeats``) the first folder's."""
+    by_uid: dict[str, dict[str, tuple[Source, dict[str, Any]]]] = {}
+    for src in sources:
+        for path in sorted((src.folder / budget.FOLDER).glob("*.json")):
+            record = read_json(path)
+            if "search" not in record:
+                continue
+            uid = record.setdefault("uid", path.stem)
+            host = record.setdefault("host", src.host)  # every merged search says where it ran, as a cell
+            hosts = by_uid.setdefault(uid, {})
+            if host not in hosts:
+                hosts[host] = (src, record)
+                continue
+            other_src, other = hosts[host]
+            if other == record:
+                out.duplicates.append(f"budget {uid} ({host}): the same search in {other_src.folder} and "
+                                      f"{src.folder}, kept once")
+            elif not allow_repeats:
+                raise MergeError(f"least-budget search {uid} ran twice on host {host!r}: in {other_src.folder} and "
+                                 f"in {src.folder}; merge one of them, or give --allow-repeats to keep the first "
+                                 "folder's")
+            else:
+                out.dropped.append(f"budget {uid} ({host}) of {src.folder}: searched again; {other_src.folder}'s "
+                                   "kept (--allow-repeats)")
+    return [(uid + (_tag(host) if len(hosts) > 1 else ""), record)
+            for uid, hosts in sorted(by_uid.items()) for host, (_, record) in sorted(hosts.items())]
+
+
 # -- the findings' context ---------------------------------------------------------------
 def merged_context(sources: list[Source], into: Path) -> Context:
     """The hosts' contexts as one: a system is missing only where it is missing on every host, a GPU is there
@@ -446,6 +486,7 @@ def merge(folders: list[Path], into: Path, junit_files: list[Path] | None = None
     out = Merged(into=into)
     _check_shards(sources, out)
     kept = _choose(sources, allow_repeats, out)
+    searches = _choose_budgets(sources, allow_repeats, out)
     into.mkdir(parents=True, exist_ok=True)
     (into / "cells").mkdir(exist_ok=True)
     names = _copy_runs(sources, kept, into, out)
@@ -455,6 +496,9 @@ def merge(folders: list[Path], into: Path, junit_files: list[Path] | None = None
         (into / "cells" / f"{stem}.json").write_text(json.dumps(cell, indent=2, sort_keys=True))
         out.cells.append(stem)
     _copy_skips(sources, into)
+    for stem, record in searches:  # before the reports: the frontier and the page read them
+        (into / budget.FOLDER).mkdir(exist_ok=True)
+        (into / budget.FOLDER / f"{stem}.json").write_text(json.dumps(record, indent=2, sort_keys=True))
     spreads = {(s.shard or {}).get("spread") for s in sources} - {None}
     out.spread = spread or (spreads.pop() if len(spreads) == 1 else "pm")
     out.written = report.write_all(into, out.spread, plots_drawn)
@@ -473,6 +517,7 @@ def merge(folders: list[Path], into: Path, junit_files: list[Path] | None = None
         saved, skipped = baseline.save(cells, baselines or into / "baselines", name)
         out.baselines += saved
         out.warnings += [f"baseline {name!r}: not saved: {line}" for line in skipped]
+        out.baselines += [budget.save(baselines or into / "baselines", name, record) for _, record in searches]
     if inputs:
         order: list[str] = []
         for src in sources:

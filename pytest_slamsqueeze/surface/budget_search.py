@@ -3,11 +3,13 @@
 ``evaluation/budget.py`` decides (probes, bisection, why it is sound); this
 module runs it: each probe is a cell of the test's matrix point with the
 searched cap added (experiment ``<experiment>-search``, one cell per look,
-so every run is in the results like E2's search probes), the answer goes to
-``budgets/<search>.json`` in the results folder (read back by
-``reporting/frontier.py``) and, with ``--squeeze-save``, beside the baseline's
-cells. With ``--squeeze-compare`` and ``grow=`` the search is also a gate: the
-least budget must not have grown by more than ``grow`` (``budget.growth``).
+so every run is in the results like E2's search probes; a device's point,
+``--squeeze-device`` or ``squeeze(device=...)``, keeps standing for the device),
+the answer goes to ``budgets/<search>.json`` in the results folder (read back
+by ``reporting/frontier.py``; ``slamsqueeze merge`` carries it) and, with
+``--squeeze-save``, beside the baseline's cells. With ``--squeeze-compare``
+and ``grow=`` the search is also a gate: the least budget must not have grown
+by more than ``grow`` (``budget.growth``).
 ``slam_meets`` gates a plain cell on thresholds with the same comparison.
 
 The marker's ``search`` dict::
@@ -27,8 +29,6 @@ from __future__ import annotations
 
 import json
 import math
-import time
-from pathlib import Path
 from typing import TYPE_CHECKING, Any, Mapping
 
 import pytest
@@ -44,7 +44,7 @@ if TYPE_CHECKING:
     from pytest_slamsqueeze.surface.session import SqueezeSession
 
 KEYS = {"thresholds", "repeats", "max_repeats", "alpha", "grow", *budget.AXES}
-FOLDER = "budgets"  # in the results folder, and in a baseline's host folder
+FOLDER = budget.FOLDER  # in the results folder, and in a baseline's host folder
 SEARCH_SUFFIX = "-search"  # the probes' experiment: the baseline's coverage check and the reuse skip it
 
 
@@ -126,11 +126,32 @@ def _probe_point(point: MatrixPoint, axis: budget.Axis, value: float, runs: int,
     label = f"{point.scenario.name}: {value:g} {axis.unit}" + (f" (look {look})" if look > 1 else "")
     phase = point.scenario.phases[0]
     scenario = inline(caps, phase.workloads, deadline=point.scenario.deadline, name=label)
+    scenario.device = _probe_device(point.scenario.device, axis.key, value)
     overrides = {**dict(point.overrides), "repeats": runs}
     return MatrixPoint(system=point.system, sensor=point.sensor, dataset=point.dataset, scenario=scenario,
                        column=int(round(value / axis.step)) * 10 + look,
                        experiment=f"{point.experiment or 'budget'}{SEARCH_SUFFIX}",
                        overrides=tuple(overrides.items()), dataset_tag=point.dataset_tag)
+
+
+def _probe_device(device: dict[str, Any] | None, key: str, value: float) -> dict[str, Any] | None:
+    """The device a probe of a device's cell stands for (``constraints.devices``): the point's record, with the
+    searched cap in what it applied here (a search lowers only a cap the device leaves alone, whose units are
+    the host's: MB, a GPU share) and the id part of a calibrated device (its slug) naming the cap, so each
+    probe is a cell of its own."""
+    if not device:
+        return None
+    from pytest_slamsqueeze.constraints import devices
+    from pytest_slamsqueeze.constraints.scenario import label_for
+
+    out = {**device, "applied": {**(device.get("applied") or device.get("caps") or {}), key: value}}
+    if "column" in out:
+        out["column"] = {**(out["column"] or {}), key: value}
+    if out.get("slug"):
+        out["slug"] = f"{out['slug']}-{label_for({key: value}, [], True)}"
+    if "cores" in out and "speed" in out:  # a whole record (devices.Device.record), not a marker's name alone
+        out["note"] = devices.describe(out)
+    return out
 
 
 def run(session: SqueezeSession, point: MatrixPoint, node: Any, spec: Mapping[str, Any]) -> dict[str, budget.BudgetResult]:
@@ -172,7 +193,7 @@ def run(session: SqueezeSession, point: MatrixPoint, node: Any, spec: Mapping[st
             node.user_properties.append((name, value))
         _gate(session, node, record, result, spec)
         if session.settings["save"]:
-            save(session.baseline_dir, session.settings["save"], record)
+            budget.save(session.baseline_dir, session.settings["save"], record)
         out[plan.axis.key] = result
     return out
 
@@ -198,43 +219,6 @@ def properties(result: budget.BudgetResult) -> dict[str, str]:
             f"slam.budget.{axis}.line": result.line()}
 
 
-# -- the budget in a baseline -----------------------------------------------------------------------
-def stored_path(folder: Path, name: str, host: str, uid: str) -> Path:
-    """``<baselines>/<NAME>/<host>/budgets/<search>.json``: beside the baseline's cell files of that host
-    (whose reader globs only its own folder's ``*.json``)."""
-    from pytest_slamsqueeze.evaluation import baseline
-
-    return baseline.cell_path(folder, name, host, uid).parent / FOLDER / f"{uid}.json"
-
-
-def save(folder: Path, name: str, record: dict[str, Any]) -> Path:
-    """One search into the baseline, with the earlier saves as its history (records of runs left out)."""
-    path = stored_path(folder, name, record["host"], record["uid"])
-    history: list[dict[str, Any]] = []
-    if path.is_file():
-        try:
-            old = json.loads(path.read_text())
-            history = (old.get("history") or []) + [_brief(old)]
-        except (OSError, ValueError, KeyError):
-            history = []
-    path.parent.mkdir(parents=True, exist_ok=True)
-    write_json_atomic(path, {**record, "saved": time.strftime("%Y-%m-%dT%H:%M:%S"), "history": history[-50:]})
-    return path
-
-
-def _brief(old: dict[str, Any]) -> dict[str, Any]:
-    s = old.get("search") or {}
-    return {k: s.get(k) for k in ("budget", "below", "status", "runs", "thresholds", "step")} | {"saved": old.get("saved")}
-
-
-def load(folder: Path, name: str, host: str, uid: str) -> dict[str, Any] | None:
-    path = stored_path(folder, name, host, uid)
-    try:
-        return json.loads(path.read_text())
-    except (OSError, ValueError):
-        return None
-
-
 def _gate(session: SqueezeSession, node: Any, record: dict[str, Any], result: budget.BudgetResult,
           spec: Mapping[str, Any]) -> None:
     """With ``--squeeze-compare`` and ``grow``: the least budget against the stored one, as a comparison the
@@ -244,7 +228,7 @@ def _gate(session: SqueezeSession, node: Any, record: dict[str, Any], result: bu
     if not name or allowed is None:
         return
     cmp = gate.Comparison(record["uid"], mode="budget", sides=(f"the baseline {name!r}", "now"))
-    stored = load(session.baseline_dir, name, record["host"], record["uid"])
+    stored = budget.load(session.baseline_dir, name, record["host"], record["uid"])
     if stored is None:
         cmp.lines.append("  not in the baseline: nothing to compare")
     else:
